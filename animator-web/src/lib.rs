@@ -1,0 +1,1 @@
+//! kamen-animator (filled in by its issue).

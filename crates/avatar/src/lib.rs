@@ -1,0 +1,1 @@
+//! kamen-avatar (filled in by its issue).

@@ -1,0 +1,1 @@
+//! kamen-mesh (filled in by its issue).

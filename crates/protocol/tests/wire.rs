@@ -1,0 +1,219 @@
+//! Round-trip and rejection tests on hand-written JSON.
+
+use kamen_protocol::{
+    Control, FaceFrame, Incoming, MAX_MESSAGE_BYTES, ProtocolError, RecordedFrame, parse_frame,
+    parse_incoming, parse_thesis,
+};
+
+const FULL: &str = r#"{
+  "v": 1, "seq": 42, "t_us": 1765432100000000, "source": "webcam-1", "face": true,
+  "head":  { "yaw": 0.1, "pitch": -0.2, "roll": 0.05, "x": 0.01, "y": -0.02, "z": 0.0 },
+  "eyes":  { "blink_l": 0.9, "blink_r": 0.1, "gaze_l": [0.2, -0.1], "gaze_r": [0.25, -0.1] },
+  "mouth": { "open": 0.5, "wide": 0.3, "smile_l": 0.0, "smile_r": 0.1,
+             "visemes": { "a": 0.6, "i": 0.0, "u": 0.0, "e": 0.0, "o": 0.2 } },
+  "brows": { "up_l": -0.5, "up_r": 0.5 },
+  "shapes": { "jawOpen": 0.5, "eyeBlinkLeft": 0.9 },
+  "legacy": { "gap": 0.03, "rot": 0.01, "nod": 3.5, "turn": -10.0, "blinkL": 0.05,
+              "blinkR": 0.3, "eye_L_H": 0.5, "eye_R_H": 0.5, "eye_L_V": 0.4, "eye_R_V": 0.6 }
+}"#;
+
+fn with(path: &[&str], value: serde_json::Value) -> String {
+    let mut json: serde_json::Value = serde_json::from_str(FULL).unwrap();
+    let mut node = &mut json;
+    for key in &path[..path.len() - 1] {
+        node = &mut node[*key];
+    }
+    node[path[path.len() - 1]] = value;
+    json.to_string()
+}
+
+fn rejected_field(text: &str) -> String {
+    match parse_frame(text) {
+        Err(ProtocolError::Invalid(e)) => e.field,
+        other => panic!("expected a validation error, got {other:?}"),
+    }
+}
+
+#[test]
+fn full_frame_round_trips() {
+    let frame = parse_frame(FULL).unwrap();
+    assert_eq!(frame.seq, 42);
+    assert_eq!(frame.eyes.unwrap().gaze_l, [0.2, -0.1]);
+    assert_eq!(frame.mouth.unwrap().visemes.o, 0.2);
+    assert_eq!(frame.shapes["jawOpen"], 0.5);
+    assert_eq!(frame.legacy.unwrap().blink_r, 0.3);
+    let again = parse_frame(&frame.to_json()).unwrap();
+    assert_eq!(frame, again);
+    // The thesis's field names survive serialization exactly.
+    let json: serde_json::Value = serde_json::from_str(&frame.to_json()).unwrap();
+    for key in [
+        "gap", "rot", "nod", "turn", "blinkL", "blinkR", "eye_L_H", "eye_R_H", "eye_L_V", "eye_R_V",
+    ] {
+        assert!(json["legacy"].get(key).is_some(), "legacy.{key} missing");
+    }
+}
+
+#[test]
+fn optional_groups_may_be_absent_and_unknown_fields_are_ignored() {
+    let text =
+        r#"{"v":1,"seq":0,"t_us":5,"source":"s","face":false,"extra":{"x":1},"future":[1,2]}"#;
+    let frame = parse_frame(text).unwrap();
+    assert!(!frame.face);
+    assert!(frame.head.is_none() && frame.eyes.is_none() && frame.legacy.is_none());
+    assert!(frame.shapes.is_empty());
+    // Absent groups are not serialized either.
+    assert!(!frame.to_json().contains("head"));
+    let partial = r#"{"v":1,"seq":0,"t_us":5,"source":"s","face":true,"mouth":{"open":0.4}}"#;
+    let mouth = parse_frame(partial).unwrap().mouth.unwrap();
+    assert_eq!((mouth.open, mouth.wide, mouth.visemes.a), (0.4, 0.0, 0.0));
+}
+
+#[test]
+fn out_of_range_values_name_their_field() {
+    assert_eq!(
+        rejected_field(&with(&["eyes", "blink_l"], 1.5.into())),
+        "eyes.blink_l"
+    );
+    assert_eq!(
+        rejected_field(&with(&["eyes", "gaze_r"], serde_json::json!([0.0, -1.2]))),
+        "eyes.gaze_r[1]"
+    );
+    assert_eq!(
+        rejected_field(&with(&["head", "yaw"], 4.0.into())),
+        "head.yaw"
+    );
+    assert_eq!(
+        rejected_field(&with(&["mouth", "visemes", "u"], (-0.1).into())),
+        "mouth.visemes.u"
+    );
+    assert_eq!(
+        rejected_field(&with(&["brows", "up_r"], 2.0.into())),
+        "brows.up_r"
+    );
+    assert_eq!(
+        rejected_field(&with(&["shapes", "jawOpen"], 1.01.into())),
+        "shapes.jawOpen"
+    );
+    assert_eq!(
+        rejected_field(&with(&["legacy", "blinkL"], (-1.0).into())),
+        "legacy.blinkL"
+    );
+    let err = parse_frame(&with(&["eyes", "blink_r"], 7.0.into())).unwrap_err();
+    assert_eq!(err.to_string(), "`eyes.blink_r`: 7 is outside 0..1");
+    assert_eq!(err.close_code(), 1007);
+    assert_eq!(err.reason(), "range");
+}
+
+#[test]
+fn non_finite_numbers_are_rejected() {
+    // JSON has no NaN literal: it is a syntax error.
+    let nan = FULL.replace("\"yaw\": 0.1", "\"yaw\": NaN");
+    assert!(matches!(parse_frame(&nan), Err(ProtocolError::Json(_))));
+    // A number too large for f32 becomes infinite and is caught by validation.
+    let err = parse_frame(&with(&["head", "x"], serde_json::json!(1e300))).unwrap_err();
+    assert!(
+        matches!(&err, ProtocolError::Invalid(e) if e.field == "head.x"),
+        "{err}"
+    );
+    assert!(err.to_string().contains("not a finite number"));
+}
+
+#[test]
+fn wrong_schema_and_version_are_rejected() {
+    let err = parse_frame(&with(&["v"], 2.into())).unwrap_err();
+    assert_eq!((err.reason(), err.close_code()), ("version", 1008));
+    assert!(err.to_string().contains("unsupported version 2"));
+    let err = parse_frame(&with(&["seq"], "forty-two".into())).unwrap_err();
+    assert_eq!((err.reason(), err.close_code()), ("schema", 1007));
+    let err = parse_frame(r#"{"v":1,"t_us":5,"source":"s","face":true}"#).unwrap_err();
+    assert!(err.to_string().contains("missing field `seq`"), "{err}");
+    let err = parse_frame("{\"v\":1,").unwrap_err();
+    assert_eq!(err.reason(), "json");
+    assert!(matches!(
+        parse_frame("[1,2,3]"),
+        Err(ProtocolError::Schema(_))
+    ));
+}
+
+#[test]
+fn oversized_strings_and_messages_are_rejected() {
+    assert_eq!(
+        rejected_field(&with(&["source"], "x".repeat(65).into())),
+        "source"
+    );
+    assert_eq!(
+        rejected_field(&with(&["source"], "a\u{7}b".into())),
+        "source"
+    );
+    let long_name = format!(r#"{{"{}": 0.5}}"#, "n".repeat(100));
+    let text = with(&["shapes"], serde_json::from_str(&long_name).unwrap());
+    assert!(rejected_field(&text).starts_with("shapes."));
+    let many: serde_json::Map<_, _> = (0..129).map(|i| (format!("s{i}"), 0.5.into())).collect();
+    assert_eq!(rejected_field(&with(&["shapes"], many.into())), "shapes");
+    let huge = with(&["padding"], "p".repeat(MAX_MESSAGE_BYTES).into());
+    let err = parse_frame(&huge).unwrap_err();
+    assert!(matches!(err, ProtocolError::TooLarge(n) if n > MAX_MESSAGE_BYTES));
+    assert_eq!((err.reason(), err.close_code()), ("too_large", 1008));
+}
+
+#[test]
+fn thesis_messages_parse_flat() {
+    let thesis = r#"{"gap": 0.02, "rot": -0.01, "nod": 5.0, "turn": 12.5, "blinkR": 0.31,
+        "blinkL": 0.12, "eye_L_H": 0.48, "eye_R_H": 0.52, "eye_L_V": 0.5, "eye_R_V": 0.45}"#;
+    let legacy = parse_thesis(thesis).unwrap();
+    assert_eq!((legacy.turn, legacy.blink_l), (12.5, 0.12));
+    assert!(legacy.blink_l < kamen_protocol::Legacy::BLINK_THRESHOLD);
+    assert_eq!(parse_incoming(thesis).unwrap(), Incoming::Thesis(legacy));
+    // A thesis message must carry all ten values.
+    assert!(parse_thesis(r#"{"gap": 0.02}"#).is_err());
+}
+
+#[test]
+fn incoming_distinguishes_frames_control_and_thesis() {
+    assert!(matches!(parse_incoming(FULL).unwrap(), Incoming::Frame(f) if f.seq == 42));
+    let gone = Control::PublisherGone {
+        channel: "default".into(),
+    };
+    assert_eq!(
+        gone.to_json(),
+        r#"{"type":"publisher_gone","channel":"default"}"#
+    );
+    assert_eq!(
+        parse_incoming(&gone.to_json()).unwrap(),
+        Incoming::Control(gone)
+    );
+    let welcome = r#"{"type":"welcome","channel":"c","publisher":true}"#;
+    assert_eq!(
+        parse_incoming(welcome).unwrap(),
+        Incoming::Control(Control::Welcome {
+            channel: "c".into(),
+            publisher: true
+        })
+    );
+    assert!(parse_incoming(r#"{"type":"nonsense"}"#).is_err());
+    // An invalid frame is not silently taken for something else.
+    assert!(parse_incoming(&with(&["eyes", "blink_l"], 3.into())).is_err());
+}
+
+#[test]
+fn recorded_frames_round_trip() {
+    let params = parse_frame(FULL).unwrap();
+    let line = RecordedFrame {
+        frame: 7,
+        t_us: params.t_us,
+        face: true,
+        landmarks: Some(vec![[1.5, 2.5, -0.5]; 478]),
+        params: params.clone(),
+    };
+    let text = serde_json::to_string(&line).unwrap();
+    let back: RecordedFrame = serde_json::from_str(&text).unwrap();
+    assert_eq!(back, line);
+    let none = RecordedFrame {
+        landmarks: None,
+        face: false,
+        params: FaceFrame::new(0, 1, "t"),
+        ..line
+    };
+    let text = serde_json::to_string(&none).unwrap();
+    assert!(text.contains("\"landmarks\":null"));
+}

@@ -1,0 +1,1 @@
+//! kamen-rig (filled in by its issue).

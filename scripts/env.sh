@@ -1,0 +1,14 @@
+# Shared settings of kamen's scripts; sourced, not run. Every value can be overridden from the
+# environment.
+KAMEN_ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+export KAMEN_ROOT
+# Project-local downloads (onnxruntime, venvs, photos): never committed.
+export KAMEN_DEPS=${KAMEN_DEPS:-$KAMEN_ROOT/.deps}
+export KAMEN_ORT_VERSION=1.31.1
+# The `ort` crate loads onnxruntime from here at run time (feature `load-dynamic`).
+export ORT_DYLIB_PATH=${ORT_DYLIB_PATH:-$KAMEN_DEPS/onnxruntime/libonnxruntime.so.$KAMEN_ORT_VERSION}
+# Real faces and avatars for tests and benchmarks; read in place, never copied.
+export KAMEN_MEDIA_DIR=${KAMEN_MEDIA_DIR:-$KAMEN_ROOT/../shared/media}
+export KAMEN_PHOTOS_DIR=${KAMEN_PHOTOS_DIR:-$KAMEN_DEPS/photos}
+export KAMEN_MEDIAPIPE_PYTHON=${KAMEN_MEDIAPIPE_PYTHON:-$KAMEN_DEPS/venv-mediapipe/bin/python}
+export PATH="$HOME/.cargo/bin:$PATH"
