@@ -7,6 +7,10 @@ export KAMEN_DEPS=${KAMEN_DEPS:-$KAMEN_ROOT/.deps}
 export KAMEN_ORT_VERSION=1.31.1
 # The `ort` crate loads onnxruntime from here at run time (feature `load-dynamic`).
 export ORT_DYLIB_PATH=${ORT_DYLIB_PATH:-$KAMEN_DEPS/onnxruntime/libonnxruntime.so.$KAMEN_ORT_VERSION}
+# kamen-mesh runs its models through ONNX Runtime's OpenVINO provider, from the PyPI
+# onnxruntime-openvino build (its own libonnxruntime beside the OpenVINO libraries).
+export KAMEN_ORT_OPENVINO_VERSION=1.24.1
+export KAMEN_ORT_OPENVINO_DYLIB=${KAMEN_ORT_OPENVINO_DYLIB:-$KAMEN_DEPS/onnxruntime-openvino/libonnxruntime.so.$KAMEN_ORT_OPENVINO_VERSION}
 # Real faces and avatars for tests and benchmarks; read in place, never copied.
 export KAMEN_MEDIA_DIR=${KAMEN_MEDIA_DIR:-$KAMEN_ROOT/../shared/media}
 export KAMEN_PHOTOS_DIR=${KAMEN_PHOTOS_DIR:-$KAMEN_DEPS/photos}

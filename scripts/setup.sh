@@ -56,12 +56,42 @@ fetch_from_wheel "onnxruntime==$KAMEN_ORT_VERSION" \
     "onnxruntime/capi/libonnxruntime.so.$KAMEN_ORT_VERSION" "$ORT_DYLIB_PATH" \
     fc44112fbe06d7d689c57e11d3862031f64711007e4ee020f8eed5185fd2c1d3
 
+# --- onnxruntime with OpenVINO, kamen-mesh's default execution provider ---------------------
+# The PyPI onnxruntime-openvino wheel carries its own libonnxruntime, the OpenVINO provider and
+# the OpenVINO runtime with its CPU plugin; only those libraries are kept (pinned by the
+# wheel's sha256).
+openvino_wheel_sha=3007c803634cc69c6d52af1dea7ce729d9bb62b9a11070fd2f959119199007a8
+openvino_dir=$(dirname "$KAMEN_ORT_OPENVINO_DYLIB")
+openvino_libs=("libonnxruntime.so.$KAMEN_ORT_OPENVINO_VERSION" libonnxruntime_providers_shared.so
+    libonnxruntime_providers_openvino.so libopenvino.so.2541 libopenvino_onnx_frontend.so.2541
+    libopenvino_intel_cpu_plugin.so libopenvino_auto_plugin.so libopenvino_hetero_plugin.so
+    libtbb.so.12 libtbbmalloc.so)
+openvino_ready() {
+    [[ "$(cat "$openvino_dir/wheel.sha256" 2>/dev/null)" == "$openvino_wheel_sha" ]] || return 1
+    for lib in "${openvino_libs[@]}"; do [[ -f "$openvino_dir/$lib" ]] || return 1; done
+}
+if ! openvino_ready; then
+    step "fetching onnxruntime-openvino $KAMEN_ORT_OPENVINO_VERSION (ONNX Runtime with OpenVINO) from PyPI"
+    tmp=$(mktemp -d)
+    python3 -m pip download --quiet --no-deps --only-binary=:all: --python-version 3.11 \
+        --platform manylinux_2_28_x86_64 --implementation cp -d "$tmp" \
+        "onnxruntime-openvino==$KAMEN_ORT_OPENVINO_VERSION" || die "pip could not download onnxruntime-openvino"
+    echo "$openvino_wheel_sha  $(ls "$tmp"/*.whl)" | sha256sum --quiet -c - || die "checksum mismatch for the onnxruntime-openvino wheel"
+    rm -rf "$openvino_dir"
+    mkdir -p "$openvino_dir"
+    for lib in "${openvino_libs[@]}"; do
+        unzip -q -o -j "$tmp"/*.whl "onnxruntime/capi/$lib" -d "$openvino_dir" || die "$lib is not in the onnxruntime-openvino wheel"
+    done
+    echo "$openvino_wheel_sha" > "$openvino_dir/wheel.sha256"
+    rm -rf "$tmp"
+fi
+
 # --- Rust: the wasm target and wasm-bindgen-cli at the version in Cargo.lock -----------------
 if ! rustup target list --installed | grep -qx wasm32-unknown-unknown; then
     step "adding the wasm32-unknown-unknown target"
     rustup target add wasm32-unknown-unknown
 fi
-bindgen_version=$(awk '/^name = "wasm-bindgen"$/ {getline; gsub(/[" ]|version=/, ""); print; exit}' Cargo.lock)
+bindgen_version=$(awk '/^name = "wasm-bindgen"$/ {getline; gsub(/[" ]/, ""); sub(/version=/, ""); print; exit}' Cargo.lock)
 [[ -n "$bindgen_version" ]] || die "wasm-bindgen is not in Cargo.lock"
 if [[ "$(wasm-bindgen --version 2>/dev/null)" != "wasm-bindgen $bindgen_version" ]]; then
     step "building wasm-bindgen-cli $bindgen_version (once; about 5 minutes)"

@@ -24,4 +24,13 @@ trap report EXIT
 stage setup scripts/setup.sh --test
 stage "cargo fmt" cargo fmt --all -- --check
 stage "cargo clippy" cargo clippy --workspace --all-targets -- -D warnings
+# Landmarks of MediaPipe itself for kamen-mesh's parity tests (rewritten only when stale).
+stage "mediapipe reference" "$KAMEN_MEDIAPIPE_PYTHON" bench/mediapipe_reference.py
 stage "cargo test" cargo test --workspace --release
+# kamen-animator: the wasm page (prints its gzipped size), then its browser tests in headless
+# Chromium against the real relay (avatars load and render, frames move bones, morphs and
+# pixels, thesis config, connection loss, 8 avatars; screenshots to docs/screenshots/).
+stage "build-web" scripts/build-web.sh
+stage "browser tests" bash -c 'cargo build --release -p kamen-relay && node tests/browser/run.mjs'
+# kamen-rig's smoothing floors (jitter ≤ ½ raw, ≤ 1 frame lag); JSON lines.
+stage "rig smoothing bench" cargo bench -p kamen-rig --bench rig_smoothing

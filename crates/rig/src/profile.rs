@@ -1,0 +1,200 @@
+//! The user's calibration: their neutral face and pose, captured over a few seconds.
+
+use serde::{Deserialize, Serialize};
+
+use crate::features::{self, Measurements};
+use crate::geometry::{self, Camera, Point, back_project, robust_fit};
+use crate::landmarks::{self, STABLE};
+use crate::reference::{reference, to_array, to_point};
+
+/// Profile format version.
+pub const PROFILE_VERSION: u32 = 1;
+
+/// Distance from the camera assumed for the neutral head position until a calibration measures
+/// it (metres; a laptop webcam).
+pub const DEFAULT_DISTANCE: f32 = 0.6;
+
+/// Eye opening (fraction of the open eye) taken as fully closed until the user's blinks show
+/// their own.
+pub const DEFAULT_EYE_CLOSED: f32 = 0.3;
+
+/// A calibration, saved as a small JSON file by the tracker.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Profile {
+    pub version: u32,
+    /// Head rotation of the neutral pose relative to the camera, radians `[yaw, pitch, roll]`:
+    /// subtracted (as a rotation) from every measured pose.
+    pub head_offset: [f32; 3],
+    /// Neutral head position relative to the camera, metres, head axes.
+    pub neutral_position: [f32; 3],
+    /// The user's neutral face: the stable landmarks ([`landmarks::STABLE`], in that order) in
+    /// head axes, metres. Empty: the shipped reference face.
+    pub neutral_face: Vec<[f32; 3]>,
+    /// The neutral face's measurements (eyes open, mouth closed, brows relaxed, gaze ahead).
+    pub neutral: Measurements,
+    /// Opening of each eye (`[left, right]`, fraction of open) taken as fully closed.
+    pub eye_closed: [f32; 2],
+}
+
+impl Default for Profile {
+    fn default() -> Self {
+        let face = reference().points();
+        Profile {
+            version: PROFILE_VERSION,
+            head_offset: [0.0; 3],
+            neutral_position: [0.0, 0.0, -DEFAULT_DISTANCE],
+            neutral_face: Vec::new(),
+            neutral: features::measure(&face, corner_distance(&face)),
+            eye_closed: [DEFAULT_EYE_CLOSED; 2],
+        }
+    }
+}
+
+/// Outer eye-corner distance: the unit of the measurements.
+pub(crate) fn corner_distance(face: &[Point]) -> f64 {
+    (face[landmarks::LEFT_EYE.corner_image_right] - face[landmarks::RIGHT_EYE.corner_image_left])
+        .norm()
+}
+
+impl Profile {
+    /// Parses a saved profile.
+    pub fn from_json(text: &str) -> Result<Profile, serde_json::Error> {
+        let profile: Profile = serde_json::from_str(text)?;
+        if !profile.neutral_face.is_empty() && profile.neutral_face.len() != STABLE.len() {
+            return Err(serde::de::Error::custom(format!(
+                "neutral_face has {} points, expected {}",
+                profile.neutral_face.len(),
+                STABLE.len()
+            )));
+        }
+        Ok(profile)
+    }
+
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("a profile always serializes")
+    }
+
+    /// The stable points the head pose is fitted to, and the measurement unit.
+    pub(crate) fn target(&self) -> (Vec<Point>, f64) {
+        if self.neutral_face.is_empty() {
+            let face = reference().points();
+            (
+                STABLE.iter().map(|&i| face[i]).collect(),
+                corner_distance(&face),
+            )
+        } else {
+            let points: Vec<Point> = self.neutral_face.iter().map(|p| to_point(*p)).collect();
+            let at =
+                |index: usize| points[STABLE.iter().position(|&i| i == index).expect("corner")];
+            let unit = (at(landmarks::LEFT_EYE.corner_image_right)
+                - at(landmarks::RIGHT_EYE.corner_image_left))
+            .norm();
+            (points, unit)
+        }
+    }
+}
+
+/// A face fitted to a target: its pose and its landmarks in the head frame.
+pub(crate) struct Fitted {
+    pub pose: geometry::Similarity,
+    pub head_frame: Vec<Point>,
+}
+
+pub(crate) fn fit(landmarks: &[[f32; 3]], width: u32, height: u32, target: &[Point]) -> Fitted {
+    let points = back_project(landmarks, &Camera::for_image(width, height), &STABLE);
+    let observed: Vec<Point> = STABLE.iter().map(|&i| points[i]).collect();
+    let pose = robust_fit(target, &observed);
+    Fitted {
+        head_frame: points.iter().map(|p| pose.invert(p)).collect(),
+        pose,
+    }
+}
+
+/// Captures a neutral face over `frames` frames: look into the camera, face relaxed, mouth
+/// closed.
+pub struct Calibrator {
+    frames: usize,
+    rotations: Vec<nalgebra::Rotation3<f64>>,
+    positions: Vec<Point>,
+    faces: Vec<Vec<Point>>,
+    samples: Vec<Measurements>,
+}
+
+impl Calibrator {
+    pub fn new(frames: usize) -> Self {
+        Calibrator {
+            frames: frames.max(1),
+            rotations: Vec::new(),
+            positions: Vec::new(),
+            faces: Vec::new(),
+            samples: Vec::new(),
+        }
+    }
+
+    /// Adds one frame's landmarks; returns the progress 0..1 (1 = enough frames, call
+    /// [`Calibrator::finish`]). Frames beyond the requested count are ignored.
+    pub fn push(&mut self, landmarks: &[[f32; 3]], width: u32, height: u32) -> f32 {
+        if self.samples.len() < self.frames && landmarks.len() >= landmarks::COUNT {
+            let face = reference().points();
+            let target: Vec<Point> = STABLE.iter().map(|&i| face[i]).collect();
+            let fitted = fit(landmarks, width, height, &target);
+            self.rotations.push(fitted.pose.rotation);
+            self.positions
+                .push(fitted.pose.translation / fitted.pose.scale);
+            self.faces
+                .push(STABLE.iter().map(|&i| fitted.head_frame[i]).collect());
+            // The unit is this face's own corner distance, as it will be for the neutral face.
+            let unit = corner_distance(&fitted.head_frame);
+            self.samples
+                .push(features::measure(&fitted.head_frame, unit));
+        }
+        self.progress()
+    }
+
+    pub fn progress(&self) -> f32 {
+        self.samples.len() as f32 / self.frames as f32
+    }
+
+    /// The profile from the frames pushed so far; `None` if there were none.
+    pub fn finish(self) -> Option<Profile> {
+        let n = self.samples.len();
+        if n == 0 {
+            return None;
+        }
+        let mean_matrix = self
+            .rotations
+            .iter()
+            .fold(nalgebra::Matrix3::zeros(), |acc, r| acc + r.matrix())
+            / n as f64;
+        let rotation = nalgebra::Rotation3::from_matrix(&mean_matrix);
+        let [yaw, pitch, roll] = geometry::euler(&rotation);
+        let position = self.positions.iter().sum::<Point>() / n as f64;
+        let neutral_face: Vec<[f32; 3]> = (0..STABLE.len())
+            .map(|k| to_array(&(self.faces.iter().map(|f| f[k]).sum::<Point>() / n as f64)))
+            .collect();
+        let neutral = features::median(&self.samples);
+        // Blinks during the capture show how far this user's lids close.
+        let eye_closed = [0, 1].map(|side| {
+            let open = neutral.eye_opening[side].max(1e-6);
+            let lowest = self
+                .samples
+                .iter()
+                .map(|m| m.eye_opening[side] / open)
+                .fold(f32::INFINITY, f32::min);
+            if lowest < 0.5 {
+                lowest.clamp(0.05, DEFAULT_EYE_CLOSED)
+            } else {
+                DEFAULT_EYE_CLOSED
+            }
+        });
+        Some(Profile {
+            version: PROFILE_VERSION,
+            head_offset: [yaw as f32, pitch as f32, roll as f32],
+            neutral_position: to_array(&position),
+            neutral_face,
+            neutral,
+            eye_closed,
+        })
+    }
+}

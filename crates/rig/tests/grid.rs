@@ -1,0 +1,125 @@
+//! Blinks, mouth and the thesis's values on the six GRID clips (video mode, every frame), and
+//! every produced frame passes the wire format's validation.
+
+mod common;
+
+use std::process::{Command, Stdio};
+
+use kamen_rig::{Rig, RigConfig};
+use kamen_testdata::{decode_video, grid_clips};
+
+fn f1(predicted: &[bool], truth: &[usize]) -> f64 {
+    let (mut tp, mut fp, mut fn_) = (0, 0, 0);
+    for (i, &p) in predicted.iter().enumerate() {
+        match (p, truth.contains(&i)) {
+            (true, true) => tp += 1,
+            (true, false) => fp += 1,
+            (false, true) => fn_ += 1,
+            _ => {}
+        }
+    }
+    if tp + fp + fn_ == 0 {
+        1.0
+    } else {
+        2.0 * tp as f64 / (2 * tp + fp + fn_) as f64
+    }
+}
+
+/// Probability that a random positive frame scores above a random negative one (ties count ½).
+fn auc(score: &[f32], positive: &[usize], negative: &[usize]) -> f64 {
+    let mut total = 0.0;
+    for &p in positive {
+        for &n in negative {
+            total += match score[p].partial_cmp(&score[n]) {
+                Some(std::cmp::Ordering::Greater) => 1.0,
+                Some(std::cmp::Ordering::Equal) => 0.5,
+                _ => 0.0,
+            };
+        }
+    }
+    total / (positive.len() * negative.len()) as f64
+}
+
+#[test]
+fn blinks_mouth_and_legacy_on_grid_clips() {
+    let python = common::mediapipe_python();
+    for clip in grid_clips() {
+        let frames = decode_video(&clip.path);
+        let (width, height) = (frames[0].width, frames[0].height);
+        let landmarks = common::video_landmarks(&frames);
+        let mut rig = Rig::new(RigConfig::default());
+        let mut shut = Vec::new();
+        let mut open = Vec::new();
+        let mut legacy = Vec::new();
+        for (i, l) in landmarks.iter().enumerate() {
+            let params = rig.update(l.as_deref(), width, height, common::frame_time(i));
+            assert!(params.face, "{}: no face at frame {i}", clip.name);
+            let frame = params.to_frame(i as u64, common::frame_time(i), "test");
+            frame
+                .validate()
+                .unwrap_or_else(|e| panic!("{} frame {i}: {e}", clip.name));
+            shut.push(params.eyes.blink_l > 0.5 && params.eyes.blink_r > 0.5);
+            open.push(params.mouth.open);
+            legacy.push(kamen_rig::legacy::compute(
+                l.as_ref().unwrap(),
+                width,
+                height,
+            ));
+        }
+        let labels = &clip.labels;
+        let blink_f1 = f1(&shut, &labels.eyes_closed_frames);
+        let mouth_auc = auc(
+            &open,
+            &labels.mouth_open_frames,
+            &labels.mouth_closed_frames,
+        );
+
+        // The thesis's values against OpenCV on the same landmarks.
+        let input = serde_json::json!({ "width": width, "height": height,
+            "frames": landmarks.iter().flatten().collect::<Vec<_>>() });
+        let mut child = Command::new(&python)
+            .arg(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/tests/thesis_legacy.py"
+            ))
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("{python}: {e} (run scripts/setup.sh --test)"));
+        serde_json::to_writer(child.stdin.take().unwrap(), &input).unwrap();
+        let out = child.wait_with_output().unwrap();
+        assert!(out.status.success(), "thesis_legacy.py failed");
+        let reference: Vec<kamen_protocol::Legacy> = serde_json::from_slice(&out.stdout).unwrap();
+        let mut worst_ratio: f64 = 0.0;
+        let mut worst_angle: f64 = 0.0;
+        for (ours, theirs) in legacy.iter().zip(&reference) {
+            let ratios = [
+                (ours.gap, theirs.gap),
+                (ours.rot, theirs.rot),
+                (ours.blink_l, theirs.blink_l),
+                (ours.blink_r, theirs.blink_r),
+                (ours.eye_l_h, theirs.eye_l_h),
+                (ours.eye_r_h, theirs.eye_r_h),
+                (ours.eye_l_v, theirs.eye_l_v),
+                (ours.eye_r_v, theirs.eye_r_v),
+            ];
+            for (a, b) in ratios {
+                worst_ratio = worst_ratio.max((a - b).abs() as f64);
+            }
+            for (a, b) in [(ours.nod, theirs.nod), (ours.turn, theirs.turn)] {
+                worst_angle = worst_angle.max((a - b).abs() as f64);
+            }
+        }
+        println!(
+            "{}: blink F1 {blink_f1:.3}, mouth-open AUC {mouth_auc:.3}, legacy vs cv2: ratios ≤ {worst_ratio:.1e}, nod/turn ≤ {worst_angle:.1e}",
+            clip.name
+        );
+        assert!(blink_f1 >= 0.9, "{}: blink F1 {blink_f1:.3}", clip.name);
+        assert!(mouth_auc >= 0.95, "{}: mouth AUC {mouth_auc:.3}", clip.name);
+        assert!(
+            worst_ratio < 1e-4 && worst_angle < 1e-2,
+            "{}: legacy differs from cv2",
+            clip.name
+        );
+    }
+}
