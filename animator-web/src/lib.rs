@@ -1,1 +1,68 @@
-//! kamen-animator (filled in by its issue).
+//! kamen-animator: the browser page (wasm + WebGL2 through three-d) that skins glTF and VRM
+//! avatars from the relay's face frames. Avatar logic lives in `kamen-avatar`; this crate is
+//! the thin browser edge: canvas, events, websocket, GPU buffers, panel and test hook.
+
+pub mod layout;
+pub mod params;
+
+#[cfg(target_arch = "wasm32")]
+mod app;
+#[cfg(target_arch = "wasm32")]
+mod dom;
+#[cfg(target_arch = "wasm32")]
+mod gpu;
+#[cfg(target_arch = "wasm32")]
+mod net;
+
+#[cfg(target_arch = "wasm32")]
+mod web {
+    use std::cell::RefCell;
+    use std::rc::Rc;
+
+    use wasm_bindgen::JsCast;
+    use wasm_bindgen::prelude::*;
+
+    use crate::app::App;
+    use crate::dom;
+
+    type Frame = Closure<dyn FnMut()>;
+
+    /// Entry point, run by the generated JS when the page loads.
+    #[wasm_bindgen(start)]
+    pub fn start() {
+        std::panic::set_hook(Box::new(|info| {
+            let message = format!("kamen-animator stopped: {info}");
+            web_sys::console::error_1(&message.as_str().into());
+            dom::show_errors(&[message]);
+        }));
+        let canvas: web_sys::HtmlCanvasElement = match dom::document()
+            .get_element_by_id("kamen-canvas")
+            .and_then(|e| e.dyn_into().ok())
+        {
+            Some(c) => c,
+            None => {
+                dom::show_errors(&["the page has no <canvas id=\"kamen-canvas\">".into()]);
+                return;
+            }
+        };
+        let app = match App::new(canvas) {
+            Ok(app) => Rc::new(RefCell::new(app)),
+            Err(e) => {
+                dom::show_errors(&[e]);
+                return;
+            }
+        };
+        // requestAnimationFrame loop: each frame schedules the next.
+        let tick: Rc<RefCell<Option<Frame>>> = Rc::new(RefCell::new(None));
+        let next = tick.clone();
+        *tick.borrow_mut() = Some(Closure::new(move || {
+            app.borrow_mut().frame();
+            if let Some(cb) = next.borrow().as_ref() {
+                let _ = dom::window().request_animation_frame(cb.as_ref().unchecked_ref());
+            }
+        }));
+        if let Some(cb) = tick.borrow().as_ref() {
+            let _ = dom::window().request_animation_frame(cb.as_ref().unchecked_ref());
+        }
+    }
+}

@@ -1,1 +1,45 @@
-//! kamen-avatar (filled in by its issue).
+//! kamen-avatar: everything about an avatar that is not the GPU.
+//!
+//! - [`Avatar::load`]: glTF 2.0 (`.gltf` with external or embedded buffers, `.glb`) and VRM
+//!   0.x / 1.0, resolving buffers and images itself (no file system, so it runs in wasm):
+//!   node hierarchy, several skinned meshes, sparse morph targets with their names, base
+//!   colour textures (PNG, JPEG, WebP), VRM humanoid bones and expressions.
+//! - [`skeleton`]: world and joint matrices, CPU skinning, head framing.
+//! - [`Morpher`]: sparse CPU morph blending.
+//! - [`Config`] and [`Rig`]: face parameters → bone rotations and morph weights, from kamen's
+//!   config format, the thesis's format, or defaults by VRM metadata and common names.
+//! - [`Timeline`]: the jitter buffer interpolating received frames to the render rate.
+
+mod accessor;
+pub mod config;
+pub mod face;
+pub mod load;
+pub mod mapping;
+pub mod morph;
+pub mod skeleton;
+pub mod vrm;
+
+pub use config::{Config, ConfigError};
+pub use face::{Applied, Face, Param, Timeline};
+pub use load::{Avatar, Format, external_uris};
+pub use mapping::{Rig, Role, find_bone};
+pub use morph::Morpher;
+pub use skeleton::{Pose, head_bounds, joint_matrices, world_matrices};
+
+/// Why an avatar could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    #[error(
+        "unsupported required glTF extension{}: {} (kamen supports {})",
+        if .0.len() > 1 { "s" } else { "" },
+        .0.join(", "),
+        load::SUPPORTED_REQUIRED_EXTENSIONS.join(", ")
+    )]
+    UnsupportedExtensions(Vec<String>),
+    #[error("{0}")]
+    Invalid(String),
+    #[error("missing external file `{0}`")]
+    MissingResource(String),
+    #[error("cannot decode {0}")]
+    Image(String),
+}

@@ -1,0 +1,158 @@
+//! The websocket to the relay's `/ws/sub/{channel}`, reconnecting with exponential backoff.
+
+use std::cell::RefCell;
+use std::collections::VecDeque;
+use std::rc::Rc;
+
+use wasm_bindgen::JsCast;
+use wasm_bindgen::prelude::*;
+use web_sys::{CloseEvent, Event, MessageEvent, WebSocket};
+
+use crate::dom;
+
+const FIRST_RETRY_MS: f64 = 500.0;
+const MAX_RETRY_MS: f64 = 8_000.0;
+
+/// What the render loop reads from a connection.
+#[derive(Default)]
+pub struct Link {
+    pub inbox: VecDeque<String>,
+    pub connected: bool,
+    /// From the relay's control messages: whether the channel has a publisher.
+    pub publisher: Option<bool>,
+    /// When the next attempt starts (performance.now() ms), while disconnected.
+    pub retry_at_ms: Option<f64>,
+    pub ever_connected: bool,
+    pub last_close: Option<String>,
+    closed_for_good: bool,
+    retry_ms: f64,
+    socket: Option<WebSocket>,
+    // Kept alive while the socket may call them.
+    handlers: Vec<Box<dyn std::any::Any>>,
+}
+
+/// A subscription to one channel.
+pub struct Connection {
+    pub channel: String,
+    pub link: Rc<RefCell<Link>>,
+}
+
+fn url(channel: &str) -> String {
+    let location = dom::window().location();
+    let secure = location.protocol().map(|p| p == "https:").unwrap_or(false);
+    let host = location.host().unwrap_or_else(|_| "localhost".into());
+    format!(
+        "{}://{host}/ws/sub/{}",
+        if secure { "wss" } else { "ws" },
+        js_sys::encode_uri_component(channel)
+    )
+}
+
+impl Connection {
+    pub fn open(channel: &str) -> Connection {
+        let link = Rc::new(RefCell::new(Link {
+            retry_ms: FIRST_RETRY_MS,
+            ..Link::default()
+        }));
+        connect(&link, url(channel));
+        Connection {
+            channel: channel.to_string(),
+            link,
+        }
+    }
+}
+
+impl Drop for Connection {
+    fn drop(&mut self) {
+        let mut link = self.link.borrow_mut();
+        link.closed_for_good = true;
+        if let Some(socket) = link.socket.take() {
+            let _ = socket.close();
+        }
+    }
+}
+
+fn connect(link: &Rc<RefCell<Link>>, url: String) {
+    let socket = match WebSocket::new(&url) {
+        Ok(s) => s,
+        Err(e) => {
+            let mut l = link.borrow_mut();
+            l.last_close = Some(format!("cannot open {url}: {e:?}"));
+            drop(l);
+            schedule_retry(link, url);
+            return;
+        }
+    };
+    let on_open = {
+        let link = link.clone();
+        Closure::<dyn FnMut(Event)>::new(move |_| {
+            let mut l = link.borrow_mut();
+            l.connected = true;
+            l.ever_connected = true;
+            l.retry_at_ms = None;
+            l.retry_ms = FIRST_RETRY_MS;
+        })
+    };
+    let on_message = {
+        let link = link.clone();
+        Closure::<dyn FnMut(MessageEvent)>::new(move |e: MessageEvent| {
+            if let Some(text) = e.data().as_string() {
+                let mut l = link.borrow_mut();
+                // A page in a background tab renders nothing: keep the newest messages only.
+                if l.inbox.len() >= 1024 {
+                    l.inbox.pop_front();
+                }
+                l.inbox.push_back(text);
+            }
+        })
+    };
+    let on_close = {
+        let link = link.clone();
+        let url = url.clone();
+        Closure::<dyn FnMut(CloseEvent)>::new(move |e: CloseEvent| {
+            {
+                let mut l = link.borrow_mut();
+                l.connected = false;
+                l.publisher = None;
+                l.last_close = Some(if e.reason().is_empty() {
+                    format!("closed (code {})", e.code())
+                } else {
+                    format!("closed: {} (code {})", e.reason(), e.code())
+                });
+                if l.closed_for_good {
+                    return;
+                }
+            }
+            schedule_retry(&link, url.clone());
+        })
+    };
+    socket.set_onopen(Some(on_open.as_ref().unchecked_ref()));
+    socket.set_onmessage(Some(on_message.as_ref().unchecked_ref()));
+    socket.set_onclose(Some(on_close.as_ref().unchecked_ref()));
+    let mut l = link.borrow_mut();
+    if let Some(old) = l.socket.replace(socket) {
+        old.set_onopen(None);
+        old.set_onmessage(None);
+        old.set_onclose(None);
+    }
+    // The previous socket's handlers are not running now (this runs from a timer or at start).
+    l.handlers = vec![Box::new(on_open), Box::new(on_message), Box::new(on_close)];
+}
+
+fn schedule_retry(link: &Rc<RefCell<Link>>, url: String) {
+    let delay = {
+        let mut l = link.borrow_mut();
+        let delay = l.retry_ms;
+        l.retry_ms = (l.retry_ms * 2.0).min(MAX_RETRY_MS);
+        l.retry_at_ms = Some(dom::now_ms() + delay);
+        delay
+    };
+    let link = link.clone();
+    let retry = Closure::once_into_js(move || {
+        if !link.borrow().closed_for_good {
+            connect(&link, url);
+        }
+    });
+    let _ = dom::window()
+        .set_timeout_with_callback_and_timeout_and_arguments_0(retry.unchecked_ref(), delay as i32);
+}

@@ -1,0 +1,86 @@
+// kamen-animator frame time with 1 and 8 avatars in headless Chromium (software WebGL2), while a
+// publisher streams 25 fps frames that move the jaw, eyes and head (so morphs re-blend and
+// joints re-upload every frame). Prints JSON lines; the 1-avatar run is the baseline of the
+// ratio. Needs scripts/build-web.sh and cargo build --release -p kamen-relay.
+//
+//   node bench/animator.mjs [seconds per run, default 6]
+
+import { statSync, readFileSync } from 'node:fs';
+import path from 'node:path';
+import { gzipSync } from 'node:zlib';
+
+import {
+  ROOT, checkBuilt, gitRevision, launchBrowser, openAnimator, publisher, removeDir, sleep,
+  startRelay, tempDir,
+} from '../tests/browser/lib.mjs';
+
+const seconds = Number(process.argv[2] ?? 6);
+const AVATAR = 'valid_white_m_1_casual.plain.glb';
+
+checkBuilt();
+const wasm = path.join(ROOT, 'animator-web/dist/kamen_animator_bg.wasm');
+console.log(JSON.stringify({
+  bench: 'animator_wasm_size', rev: gitRevision(), bytes: statSync(wasm).size,
+  gzip_bytes: gzipSync(readFileSync(wasm), { level: 9 }).length,
+}));
+
+const configs = tempDir('kamen-bench-configs-');
+const relay = await startRelay({ configsDir: configs });
+const { browser, close } = await launchBrowser();
+const results = [];
+try {
+  for (const count of [1, 8]) {
+    const channel = `bench${count}`;
+    const list = Array(count).fill(`/avatars/${AVATAR}`).join(',');
+    const page = await openAnimator(browser, relay, `avatar=${list}&gui=0&channel=${channel}`,
+      { viewport: { width: 1280, height: 720 }, timeout: 180000 });
+    const pub = await publisher(browser, relay, channel, page);
+    let stop = false;
+    const streaming = (async () => {
+      for (let i = 0; !stop; i += 1) {
+        const s = Math.sin(i / 6);
+        await pub.send({
+          head: { yaw: 0.3 * s, pitch: 0.1 * s, roll: 0, x: 0, y: 0, z: 0 },
+          eyes: { blink_l: i % 50 < 4 ? 1 : 0, blink_r: i % 50 < 4 ? 1 : 0, gaze_l: [s, 0], gaze_r: [s, 0] },
+          mouth: { open: 0.5 + 0.5 * s, wide: 0, smile_l: 0, smile_r: 0, visemes: { a: 0.5, i: 0, u: 0, e: 0, o: 0 } },
+        });
+        await sleep(40);
+      }
+    })();
+    await sleep(1500); // warm up: shaders compiled, frames flowing
+    const start = await page.evaluate(() => ({ frames: window.kamen.frames, t: performance.now() }));
+    const updates = [];
+    const end = Date.now() + seconds * 1000;
+    while (Date.now() < end) {
+      updates.push(await page.evaluate(() => window.kamen.update_ms));
+      await sleep(250);
+    }
+    const k = await page.evaluate(() => ({ frames: window.kamen.frames, t: performance.now(),
+      renderer: window.kamen.renderer, messages: window.kamen.messages, latency: window.kamen.latency_ms }));
+    stop = true;
+    await streaming;
+    await pub.close();
+    await page.close();
+    const frames = k.frames - start.frames;
+    const frameMs = (k.t - start.t) / Math.max(1, frames);
+    const updateMs = updates.reduce((a, b) => a + b, 0) / updates.length;
+    const result = {
+      bench: 'animator_frame', rev: gitRevision(), avatars: count, avatar: AVATAR,
+      frame_ms: Number(frameMs.toFixed(2)), fps: Number((1000 / frameMs).toFixed(1)),
+      update_ms: Number(updateMs.toFixed(3)), latency_ms: k.latency, renderer: k.renderer,
+      seconds,
+    };
+    results.push(result);
+    console.log(JSON.stringify(result));
+  }
+  const [one, eight] = results;
+  console.log(JSON.stringify({
+    bench: 'animator_frame_ratio', baseline: '1 avatar', avatars: 8,
+    frame_ms_ratio: Number((eight.frame_ms / one.frame_ms).toFixed(2)),
+    update_ms_ratio: Number((eight.update_ms / one.update_ms).toFixed(2)),
+  }));
+} finally {
+  await close();
+  await relay.stop();
+  removeDir(configs);
+}

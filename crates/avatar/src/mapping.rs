@@ -1,0 +1,840 @@
+//! The mapping layer: face parameters → bone rotations and morph weights, built from a kamen
+//! config, a thesis config, or (without one) from VRM metadata and common bone/morph names.
+
+use glam::{EulerRot, Quat, Vec3};
+
+use crate::config::{Config, ConfigError, Curve, KamenConfig, ThesisConfig};
+use crate::face::{Face, LegacyField, Param};
+use crate::load::{Avatar, Format};
+use crate::skeleton::{Pose, world_matrices};
+use kamen_protocol::Legacy;
+
+/// The value that drives a bone or morph: an ARKit shape when the frame carries it, else a
+/// weighted sum of face parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Input {
+    pub shape: Option<String>,
+    pub terms: Vec<(Param, f32)>,
+}
+
+impl Input {
+    pub fn param(p: Param) -> Input {
+        Input {
+            shape: None,
+            terms: vec![(p, 1.0)],
+        }
+    }
+
+    fn shape_or(shape: &str, terms: &[(Param, f32)]) -> Input {
+        Input {
+            shape: Some(shape.to_string()),
+            terms: terms.to_vec(),
+        }
+    }
+
+    pub fn value(&self, face: &Face) -> f32 {
+        if let Some(s) = &self.shape
+            && let Some(v) = face.shapes.get(s)
+        {
+            return *v;
+        }
+        self.terms.iter().map(|(p, g)| g * face.value(p)).sum()
+    }
+
+    fn describe(&self) -> String {
+        let terms: Vec<String> = self
+            .terms
+            .iter()
+            .map(|(p, g)| {
+                if *g == 1.0 {
+                    p.to_string()
+                } else {
+                    format!("{g}·{p}")
+                }
+            })
+            .collect();
+        match &self.shape {
+            Some(s) if terms.is_empty() => format!("shapes.{s}"),
+            Some(s) => format!("shapes.{s} or {}", terms.join(" + ")),
+            None => terms.join(" + "),
+        }
+    }
+}
+
+/// One thesis Euler component: `base + value × multiplier + offset`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EulerTerm {
+    pub input: LegacyField,
+    pub multiplier: f32,
+    pub offset: f32,
+    pub base: f32,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum BoneAction {
+    /// kamen format: `local = local · axis_angle(axis, clamp(offset + gain·value, min, max))`.
+    Local {
+        axis: Vec3,
+        input: Input,
+        gain: f32,
+        offset: f32,
+        min: f32,
+        max: f32,
+    },
+    /// Rotations about the avatar's own axes (+X its left, +Y up, +Z forward), applied in
+    /// order and carried into the bone's local frame through its rest world rotation.
+    Model {
+        terms: Vec<(Vec3, Input, f32)>,
+        rest_world: Quat,
+    },
+    /// The thesis: three.js Euler (XYZ) components set from legacy values.
+    ThesisEuler { terms: [Option<EulerTerm>; 3] },
+    /// The thesis: `rotation.x` jumps to `closed` while the blink ratio is below 0.27.
+    ThesisEyelid { input: LegacyField, closed: f32 },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoneDriver {
+    pub node: usize,
+    pub action: BoneAction,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct MorphDriver {
+    /// `(mesh, target, scale)`.
+    pub binds: Vec<(usize, usize, f32)>,
+    pub input: Input,
+    pub gain: f32,
+    pub offset: f32,
+    pub curve: Curve,
+    pub label: String,
+}
+
+/// Where the config puts the camera.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CameraHint {
+    /// kamen format, avatar coordinates (after `scale`).
+    LookAt { position: Vec3, target: Vec3 },
+    /// Thesis format: camera position; the target is the head bone raised by `offset_y`.
+    Thesis { position: Vec3, offset_y: f32 },
+}
+
+/// An avatar's resolved mapping.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rig {
+    pub bones: Vec<BoneDriver>,
+    pub morphs: Vec<MorphDriver>,
+    /// `(mesh, target)` pairs some driver writes (reset to 0 each frame before adding).
+    driven: Vec<(usize, usize)>,
+    pub scale: Option<f32>,
+    pub camera: Option<CameraHint>,
+    /// The head bone, for framing.
+    pub head: Option<usize>,
+    /// Human-readable `target ← source` lines.
+    pub summary: Vec<String>,
+}
+
+/// Bone roles the default mapping looks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Head,
+    Neck,
+    Jaw,
+    LeftEye,
+    RightEye,
+    LeftEyelid,
+    RightEyelid,
+}
+
+impl Role {
+    fn vrm_name(self) -> Option<&'static str> {
+        Some(match self {
+            Role::Head => "head",
+            Role::Neck => "neck",
+            Role::Jaw => "jaw",
+            Role::LeftEye => "leftEye",
+            Role::RightEye => "rightEye",
+            _ => return None,
+        })
+    }
+
+    fn names(self) -> &'static [&'static str] {
+        match self {
+            Role::Head => &["head"],
+            Role::Neck => &["neck"],
+            Role::Jaw => &["jaw", "lowerjaw", "jawbone", "jawroot", "mandible"],
+            Role::LeftEye => &[
+                "lefteye",
+                "eyeleft",
+                "eyel",
+                "leye",
+                "eyeball_l",
+                "eyeballl",
+                "lefteyeball",
+                "faceeyel",
+                "adjlfaceeye",
+                "jadjlfaceeye",
+            ],
+            Role::RightEye => &[
+                "righteye",
+                "eyeright",
+                "eyer",
+                "reye",
+                "eyeball_r",
+                "eyeballr",
+                "righteyeball",
+                "faceeyer",
+                "adjrfaceeye",
+                "jadjrfaceeye",
+            ],
+            Role::LeftEyelid => &[
+                "lefteyelid",
+                "eyelidl",
+                "eyelidleft",
+                "eyelidupl",
+                "eyelidupperl",
+                "uppereyelidl",
+                "lefteyelidupper",
+                "lefteyelidup",
+                "lupperlid",
+                "leyelid",
+            ],
+            Role::RightEyelid => &[
+                "righteyelid",
+                "eyelidr",
+                "eyelidright",
+                "eyelidupr",
+                "eyelidupperr",
+                "uppereyelidr",
+                "righteyelidupper",
+                "righteyelidup",
+                "rupperlid",
+                "reyelid",
+            ],
+        }
+    }
+}
+
+/// Bone name without rig prefixes, lower case, letters and digits only:
+/// `mixamorig:Head`, `Bip001 Head`, `J_Bip_C_Head` → `head`.
+pub fn normalize_bone_name(name: &str) -> String {
+    let tail = name.rsplit([':', '|']).next().unwrap_or(name);
+    let mut s: String = tail
+        .chars()
+        .filter(char::is_ascii_alphanumeric)
+        .collect::<String>()
+        .to_ascii_lowercase();
+    for prefix in ["mixamorig", "bip001", "bip01", "jbipc", "cc_base_", "def"] {
+        if let Some(rest) = s.strip_prefix(prefix)
+            && !rest.is_empty()
+        {
+            s = rest.to_string();
+        }
+    }
+    s
+}
+
+/// Morph target name without its group prefix and VALID's `_h` suffix, lower case, letters
+/// and digits only: `h_expressions.MouthOpen_h` → `mouthopen`.
+pub fn normalize_morph_name(name: &str) -> String {
+    let tail = name.rsplit(['.', ':', '|']).next().unwrap_or(name);
+    let tail = tail.strip_suffix("_h").unwrap_or(tail);
+    tail.chars()
+        .filter(char::is_ascii_alphanumeric)
+        .collect::<String>()
+        .to_ascii_lowercase()
+}
+
+/// The node a role names: VRM humanoid first, then common bone names (skin joints preferred).
+pub fn find_bone(avatar: &Avatar, role: Role) -> Option<usize> {
+    if let Some(vrm) = role.vrm_name()
+        && let Some(&n) = avatar.humanoid.get(vrm)
+    {
+        return Some(n);
+    }
+    let is_joint = |n: usize| avatar.skins.iter().any(|s| s.joints.contains(&n));
+    let names = role.names();
+    let matches: Vec<usize> = (0..avatar.nodes.len())
+        .filter(|&n| names.contains(&normalize_bone_name(&avatar.nodes[n].name).as_str()))
+        .collect();
+    matches
+        .iter()
+        .copied()
+        .find(|&n| is_joint(n))
+        .or(matches.first().copied())
+}
+
+/// The 52 ARKit blendshape names.
+pub const ARKIT_NAMES: [&str; 52] = [
+    "eyeBlinkLeft",
+    "eyeLookDownLeft",
+    "eyeLookInLeft",
+    "eyeLookOutLeft",
+    "eyeLookUpLeft",
+    "eyeSquintLeft",
+    "eyeWideLeft",
+    "eyeBlinkRight",
+    "eyeLookDownRight",
+    "eyeLookInRight",
+    "eyeLookOutRight",
+    "eyeLookUpRight",
+    "eyeSquintRight",
+    "eyeWideRight",
+    "jawForward",
+    "jawLeft",
+    "jawRight",
+    "jawOpen",
+    "mouthClose",
+    "mouthFunnel",
+    "mouthPucker",
+    "mouthLeft",
+    "mouthRight",
+    "mouthSmileLeft",
+    "mouthSmileRight",
+    "mouthFrownLeft",
+    "mouthFrownRight",
+    "mouthDimpleLeft",
+    "mouthDimpleRight",
+    "mouthStretchLeft",
+    "mouthStretchRight",
+    "mouthRollLower",
+    "mouthRollUpper",
+    "mouthShrugLower",
+    "mouthShrugUpper",
+    "mouthPressLeft",
+    "mouthPressRight",
+    "mouthLowerDownLeft",
+    "mouthLowerDownRight",
+    "mouthUpperUpLeft",
+    "mouthUpperUpRight",
+    "browDownLeft",
+    "browDownRight",
+    "browInnerUp",
+    "browOuterUpLeft",
+    "browOuterUpRight",
+    "cheekPuff",
+    "cheekSquintLeft",
+    "cheekSquintRight",
+    "noseSneerLeft",
+    "noseSneerRight",
+    "tongueOut",
+];
+
+/// What kamen's own parameters give for an ARKit shape when a frame has no `shapes` entry.
+fn arkit_fallback(name: &str) -> Vec<(Param, f32)> {
+    use Param::*;
+    match name {
+        "jawOpen" => vec![(MouthOpen, 1.0)],
+        "eyeBlinkLeft" => vec![(BlinkL, 1.0)],
+        "eyeBlinkRight" => vec![(BlinkR, 1.0)],
+        "mouthSmileLeft" => vec![(SmileL, 1.0)],
+        "mouthSmileRight" => vec![(SmileR, 1.0)],
+        "browInnerUp" => vec![(BrowUpL, 0.5), (BrowUpR, 0.5)],
+        "browOuterUpLeft" => vec![(BrowUpL, 1.0)],
+        "browOuterUpRight" => vec![(BrowUpR, 1.0)],
+        "browDownLeft" => vec![(BrowUpL, -1.0)],
+        "browDownRight" => vec![(BrowUpR, -1.0)],
+        "mouthFunnel" => vec![(VisemeO, 1.0)],
+        "mouthPucker" => vec![(VisemeU, 1.0)],
+        "mouthStretchLeft" | "mouthStretchRight" => vec![(MouthWide, 1.0)],
+        _ => Vec::new(),
+    }
+}
+
+/// Whether a normalized morph name is a way of saying "mouth open".
+fn is_mouth_open(normalized: &str) -> bool {
+    matches!(normalized, "jawopen" | "mouthopen" | "openmouth")
+}
+
+/// The default input for a morph target name, if kamen knows it.
+fn default_morph_input(name: &str, aa_from_open: bool) -> Option<Input> {
+    use Param::*;
+    let n = normalize_morph_name(name);
+    let arkit = |key: &str| {
+        ARKIT_NAMES
+            .iter()
+            .find(|a| a.to_ascii_lowercase() == key)
+            .copied()
+    };
+    // ARKit names, also with `_L`/`_R` for Left/Right.
+    let side = |suffix: &str| -> Option<&'static str> {
+        let base = n.strip_suffix(suffix)?;
+        arkit(&format!(
+            "{base}{}",
+            if suffix == "l" { "left" } else { "right" }
+        ))
+    };
+    if let Some(a) = arkit(&n).or_else(|| side("l")).or_else(|| side("r")) {
+        return Some(Input::shape_or(a, &arkit_fallback(a)));
+    }
+    let input = match n.as_str() {
+        "mouthopen" | "openmouth" => Input::shape_or("jawOpen", &[(MouthOpen, 1.0)]),
+        "surprised" => Input::param(MouthOpen),
+        "leyeclose" | "eyeclosel" | "eyecloseleft" | "lefteyeclose" | "blinkleft" | "blinkl"
+        | "fcleyeclosel" | "fcleyecloseleft" => Input::shape_or("eyeBlinkLeft", &[(BlinkL, 1.0)]),
+        "reyeclose" | "eyecloser" | "eyecloseright" | "righteyeclose" | "blinkright" | "blinkr"
+        | "fcleyecloser" | "fcleyecloseright" => Input::shape_or("eyeBlinkRight", &[(BlinkR, 1.0)]),
+        "blink" | "eyeclose" | "eyesclosed" | "fcleyeclose" => Input {
+            shape: None,
+            terms: vec![(BlinkL, 0.5), (BlinkR, 0.5)],
+        },
+        "lsmileopen" | "smileleft" | "smilel" | "lsmile" => {
+            Input::shape_or("mouthSmileLeft", &[(SmileL, 1.0)])
+        }
+        "rsmileopen" | "smileright" | "smiler" | "rsmile" => {
+            Input::shape_or("mouthSmileRight", &[(SmileR, 1.0)])
+        }
+        "smile" | "happy" | "joy" | "fclalljoy" => Input {
+            shape: None,
+            terms: vec![(SmileL, 0.5), (SmileR, 0.5)],
+        },
+        "lbrowup" | "browupl" | "browupleft" => {
+            Input::shape_or("browOuterUpLeft", &[(BrowUpL, 1.0)])
+        }
+        "rbrowup" | "browupr" | "browupright" => {
+            Input::shape_or("browOuterUpRight", &[(BrowUpR, 1.0)])
+        }
+        "lbrowdown" | "browdownl" => Input::shape_or("browDownLeft", &[(BrowUpL, -1.0)]),
+        "rbrowdown" | "browdownr" => Input::shape_or("browDownRight", &[(BrowUpR, -1.0)]),
+        "aa" | "a" | "aeaa" | "fclmtha" | "visemeaa" => {
+            Input::param(if aa_from_open { MouthOpen } else { VisemeA })
+        }
+        "ih" | "i" | "tdi" | "fclmthi" | "visemeih" => Input::param(VisemeI),
+        "ou" | "u" | "uwu" | "fclmthu" | "visemeou" => Input::param(VisemeU),
+        "ee" | "e" | "axe" | "fclmthe" | "visemeee" => Input::param(VisemeE),
+        "oh" | "o" | "aoa" | "fclmtho" | "visemeoh" => Input::param(VisemeO),
+        _ => return None,
+    };
+    Some(input)
+}
+
+/// three.js's `PropertyBinding.sanitizeNodeName`, which the thesis's configs were written
+/// against: whitespace → `_`, `[ ] . : /` removed.
+fn sanitize_three_name(name: &str) -> String {
+    name.chars()
+        .filter(|c| !matches!(c, '[' | ']' | '.' | ':' | '/'))
+        .map(|c| if c.is_whitespace() { '_' } else { c })
+        .collect()
+}
+
+fn node_named(avatar: &Avatar, name: &str) -> Option<usize> {
+    avatar.node_by_name(name).or_else(|| {
+        let wanted = sanitize_three_name(name);
+        (0..avatar.nodes.len()).find(|&n| sanitize_three_name(&avatar.nodes[n].name) == wanted)
+    })
+}
+
+impl Rig {
+    /// The mapping for an avatar: from its config, or the defaults when `config` is `None`.
+    pub fn new(avatar: &Avatar, config: Option<&Config>) -> Result<Rig, ConfigError> {
+        let mut rig = match config {
+            Some(Config::Kamen(k)) => Self::from_kamen(avatar, k)?,
+            Some(Config::Thesis(t)) => Self::from_thesis(avatar, t)?,
+            None => Self::defaults(avatar),
+        };
+        rig.head = rig.head.or_else(|| find_bone(avatar, Role::Head));
+        let mut driven: Vec<(usize, usize)> = rig
+            .morphs
+            .iter()
+            .flat_map(|m| m.binds.iter().map(|&(mesh, t, _)| (mesh, t)))
+            .collect();
+        driven.sort_unstable();
+        driven.dedup();
+        rig.driven = driven;
+        Ok(rig)
+    }
+
+    fn empty() -> Rig {
+        Rig {
+            bones: Vec::new(),
+            morphs: Vec::new(),
+            driven: Vec::new(),
+            scale: None,
+            camera: None,
+            head: None,
+            summary: Vec::new(),
+        }
+    }
+
+    fn from_kamen(avatar: &Avatar, config: &KamenConfig) -> Result<Rig, ConfigError> {
+        let mut rig = Rig::empty();
+        rig.scale = config.scale;
+        rig.camera = config.camera.as_ref().map(|c| CameraHint::LookAt {
+            position: Vec3::from(c.position),
+            target: Vec3::from(c.target),
+        });
+        for entry in &config.bones {
+            let node = node_named(avatar, &entry.node).ok_or_else(|| {
+                ConfigError(format!(
+                    "bone `{}` is not a node of this avatar",
+                    entry.node
+                ))
+            })?;
+            rig.summary
+                .push(format!("bone {} ← {}", avatar.nodes[node].name, entry.from));
+            rig.bones.push(BoneDriver {
+                node,
+                action: BoneAction::Local {
+                    axis: entry.axis.vector(),
+                    input: Input::param(entry.from.clone()),
+                    gain: entry.gain,
+                    offset: entry.offset,
+                    min: entry.min.unwrap_or(f32::NEG_INFINITY),
+                    max: entry.max.unwrap_or(f32::INFINITY),
+                },
+            });
+        }
+        for entry in &config.morphs {
+            let mut binds = Vec::new();
+            for (mi, mesh) in avatar.meshes.iter().enumerate() {
+                if let Some(only) = &entry.mesh {
+                    let node_match = avatar
+                        .nodes
+                        .iter()
+                        .any(|n| n.mesh == Some(mi) && &n.name == only);
+                    if &mesh.name != only && !node_match {
+                        continue;
+                    }
+                }
+                for (ti, name) in mesh.target_names.iter().enumerate() {
+                    if name == &entry.target {
+                        binds.push((mi, ti, 1.0));
+                    }
+                }
+            }
+            if binds.is_empty() {
+                return Err(ConfigError(format!(
+                    "morph target `{}` is not in this avatar{}",
+                    entry.target,
+                    entry
+                        .mesh
+                        .as_ref()
+                        .map(|m| format!(" (mesh `{m}`)"))
+                        .unwrap_or_default()
+                )));
+            }
+            rig.summary
+                .push(format!("morph {} ← {}", entry.target, entry.from));
+            rig.morphs.push(MorphDriver {
+                binds,
+                input: Input::param(entry.from.clone()),
+                gain: entry.gain,
+                offset: entry.offset,
+                curve: entry.curve,
+                label: entry.target.clone(),
+            });
+        }
+        Ok(rig)
+    }
+
+    fn from_thesis(avatar: &Avatar, config: &ThesisConfig) -> Result<Rig, ConfigError> {
+        let b = &config.bones;
+        let (m, o) = (&b.multipliers, &b.offsets);
+        let mut rig = Rig::empty();
+        rig.scale = config.scale_factor;
+        rig.camera = config.camera_position.map(|p| CameraHint::Thesis {
+            position: Vec3::new(p.x, p.y, p.z),
+            offset_y: config.camera_offset_y.unwrap_or(0.0),
+        });
+        let resolve = |key: &str, name: &Option<String>| -> Result<Option<usize>, ConfigError> {
+            match name {
+                None => Ok(None),
+                Some(name) => node_named(avatar, name).map(Some).ok_or_else(|| {
+                    ConfigError(format!(
+                        "thesis format: bones.{key} `{name}` is not a node of this avatar"
+                    ))
+                }),
+            }
+        };
+        let rest_euler = |n: usize| -> [f32; 3] {
+            let (x, y, z) = avatar.nodes[n].rotation.to_euler(EulerRot::XYZ);
+            [x, y, z]
+        };
+        let term = |input, multiplier, offset, base| {
+            Some(EulerTerm {
+                input,
+                multiplier,
+                offset,
+                base,
+            })
+        };
+        use LegacyField as L;
+        if let Some(jaw) = resolve("bone_jaw", &b.bone_jaw)? {
+            let base = rest_euler(jaw);
+            let mut terms = [None, None, None];
+            terms[0] = term(L::Gap, m.jaw, o.jaw, base[0]);
+            rig.bones.push(BoneDriver {
+                node: jaw,
+                action: BoneAction::ThesisEuler { terms },
+            });
+            rig.summary
+                .push(format!("bone {} ← legacy.gap", avatar.nodes[jaw].name));
+        }
+        if let Some(head) = resolve("bone_head", &b.bone_head)? {
+            rig.head = Some(head);
+            let terms = [
+                term(L::Nod, m.head_nod, o.head_nod, 0.0),
+                term(L::Turn, m.head_turn, o.head_turn, 0.0),
+                term(L::Rot, m.head_rot, o.head_rot, 0.0),
+            ];
+            rig.bones.push(BoneDriver {
+                node: head,
+                action: BoneAction::ThesisEuler { terms },
+            });
+            rig.summary.push(format!(
+                "bone {} ← legacy.nod, legacy.turn, legacy.rot",
+                avatar.nodes[head].name
+            ));
+        }
+        let (h, v) = config.eye_axes()?;
+        let eyes = [
+            (
+                "bone_eye_L",
+                &b.bone_eye_l,
+                (L::EyeLH, m.eye_l_h, o.eye_l_h),
+                (L::EyeLV, m.eye_l_v, o.eye_l_v),
+            ),
+            (
+                "bone_eye_R",
+                &b.bone_eye_r,
+                (L::EyeRH, m.eye_r_h, o.eye_r_h),
+                (L::EyeRV, m.eye_r_v, o.eye_r_v),
+            ),
+        ];
+        for (key, name, hor, ver) in eyes {
+            if let Some(eye) = resolve(key, name)? {
+                let mut terms = [None, None, None];
+                terms[v] = term(ver.0, ver.1, ver.2, 0.0);
+                terms[h] = term(hor.0, hor.1, hor.2, 0.0);
+                rig.bones.push(BoneDriver {
+                    node: eye,
+                    action: BoneAction::ThesisEuler { terms },
+                });
+                rig.summary.push(format!(
+                    "bone {} ← legacy eye values",
+                    avatar.nodes[eye].name
+                ));
+            }
+        }
+        let lids = [
+            (
+                "bone_eyelid_L",
+                &b.bone_eyelid_l,
+                L::BlinkL,
+                b.eyelid_closed.left,
+            ),
+            (
+                "bone_eyelid_R",
+                &b.bone_eyelid_r,
+                L::BlinkR,
+                b.eyelid_closed.right,
+            ),
+        ];
+        for (key, name, input, closed) in lids {
+            if let Some(lid) = resolve(key, name)? {
+                rig.bones.push(BoneDriver {
+                    node: lid,
+                    action: BoneAction::ThesisEyelid { input, closed },
+                });
+                rig.summary.push(format!(
+                    "bone {} closed while blink < {}",
+                    avatar.nodes[lid].name,
+                    Legacy::BLINK_THRESHOLD
+                ));
+            }
+        }
+        Ok(rig)
+    }
+
+    fn defaults(avatar: &Avatar) -> Rig {
+        use Param::*;
+        let mut rig = Rig::empty();
+        let rest = Pose::rest(avatar);
+        let world = world_matrices(avatar, &rest.rotations, glam::Mat4::IDENTITY);
+        let rest_world = |n: usize| world[n].to_scale_rotation_translation().1.normalize();
+        let model = |rig: &mut Rig, node: usize, terms: Vec<(Vec3, Input, f32)>| {
+            let what: Vec<String> = terms.iter().map(|(_, i, _)| i.describe()).collect();
+            rig.summary.push(format!(
+                "bone {} ← {}",
+                avatar.nodes[node].name,
+                what.join(", ")
+            ));
+            rig.bones.push(BoneDriver {
+                node,
+                action: BoneAction::Model {
+                    terms,
+                    rest_world: rest_world(node),
+                },
+            });
+        };
+        let head = find_bone(avatar, Role::Head);
+        let neck = find_bone(avatar, Role::Neck).filter(|&n| Some(n) != head);
+        let head_turn = |share: f32| {
+            vec![
+                (Vec3::Y, Input::param(HeadYaw), share),
+                (Vec3::X, Input::param(HeadPitch), share),
+                (Vec3::Z, Input::param(HeadRoll), share),
+            ]
+        };
+        match (neck, head) {
+            (Some(n), Some(h)) => {
+                model(&mut rig, n, head_turn(0.35));
+                model(&mut rig, h, head_turn(0.65));
+            }
+            (None, Some(n)) | (Some(n), None) => model(&mut rig, n, head_turn(1.0)),
+            (None, None) => {}
+        }
+        let jaw = find_bone(avatar, Role::Jaw);
+        if let Some(j) = jaw {
+            model(
+                &mut rig,
+                j,
+                vec![(
+                    Vec3::X,
+                    Input::shape_or("jawOpen", &[(MouthOpen, 1.0)]),
+                    0.3,
+                )],
+            );
+        }
+        let eyes = [
+            (Role::LeftEye, GazeLX, GazeLY),
+            (Role::RightEye, GazeRX, GazeRY),
+        ];
+        for (role, x, y) in eyes {
+            if let Some(e) = find_bone(avatar, role) {
+                model(
+                    &mut rig,
+                    e,
+                    vec![
+                        (Vec3::Y, Input::param(x), 0.35),
+                        (Vec3::X, Input::param(y), -0.3),
+                    ],
+                );
+            }
+        }
+        let lids = [
+            (Role::LeftEyelid, "eyeBlinkLeft", BlinkL),
+            (Role::RightEyelid, "eyeBlinkRight", BlinkR),
+        ];
+        for (role, shape, blink) in lids {
+            if let Some(l) = find_bone(avatar, role) {
+                model(
+                    &mut rig,
+                    l,
+                    vec![(Vec3::X, Input::shape_or(shape, &[(blink, 1.0)]), 0.6)],
+                );
+            }
+        }
+
+        // Morphs: VRM expressions when the avatar has them, else target names.
+        let has_open = jaw.is_some()
+            || avatar.expressions.is_empty()
+                && avatar
+                    .meshes
+                    .iter()
+                    .flat_map(|m| &m.target_names)
+                    .any(|n| is_mouth_open(&normalize_morph_name(n)));
+        if avatar.format != Format::Gltf && !avatar.expressions.is_empty() {
+            let has = |name: &str| avatar.expressions.iter().any(|e| e.name == name);
+            let split_blink = has("blinkLeft") && has("blinkRight");
+            for e in &avatar.expressions {
+                if e.binds.is_empty() || (e.name == "blink" && split_blink) {
+                    continue;
+                }
+                if let Some(input) = default_morph_input(&e.name, !has_open) {
+                    rig.push_morph(e.name.clone(), e.binds.clone(), input);
+                }
+            }
+        } else {
+            for (mi, mesh) in avatar.meshes.iter().enumerate() {
+                for (ti, name) in mesh.target_names.iter().enumerate() {
+                    if let Some(input) = default_morph_input(name, !has_open) {
+                        rig.push_morph(name.clone(), vec![(mi, ti, 1.0)], input);
+                    }
+                }
+            }
+        }
+        rig
+    }
+
+    fn push_morph(&mut self, label: String, binds: Vec<(usize, usize, f32)>, input: Input) {
+        self.summary
+            .push(format!("morph {label} ← {}", input.describe()));
+        self.morphs.push(MorphDriver {
+            binds,
+            input,
+            gain: 1.0,
+            offset: 0.0,
+            curve: Curve::Linear,
+            label,
+        });
+    }
+
+    /// Poses the avatar for a face: rest rotations and default weights, then every driver.
+    pub fn apply(&self, avatar: &Avatar, face: &Face, pose: &mut Pose) {
+        for (n, node) in avatar.nodes.iter().enumerate() {
+            pose.rotations[n] = node.rotation;
+        }
+        for (mi, mesh) in avatar.meshes.iter().enumerate() {
+            pose.weights[mi].copy_from_slice(&mesh.default_weights);
+        }
+        for driver in &self.bones {
+            let r = &mut pose.rotations[driver.node];
+            match &driver.action {
+                BoneAction::Local {
+                    axis,
+                    input,
+                    gain,
+                    offset,
+                    min,
+                    max,
+                } => {
+                    let angle = (offset + gain * input.value(face)).clamp(*min, *max);
+                    *r = (*r * Quat::from_axis_angle(*axis, angle)).normalize();
+                }
+                BoneAction::Model { terms, rest_world } => {
+                    let turn = terms.iter().fold(Quat::IDENTITY, |q, (axis, input, gain)| {
+                        q * Quat::from_axis_angle(*axis, gain * input.value(face))
+                    });
+                    *r = (*r * rest_world.inverse() * turn * *rest_world).normalize();
+                }
+                BoneAction::ThesisEuler { terms } => {
+                    if !face.has_legacy {
+                        continue;
+                    }
+                    let (x, y, z) = r.to_euler(EulerRot::XYZ);
+                    let mut e = [x, y, z];
+                    for (c, term) in terms.iter().enumerate() {
+                        if let Some(t) = term {
+                            e[c] = t.base + t.input.of(&face.legacy) * t.multiplier + t.offset;
+                        }
+                    }
+                    *r = Quat::from_euler(EulerRot::XYZ, e[0], e[1], e[2]);
+                }
+                BoneAction::ThesisEyelid { input, closed } => {
+                    if !face.has_legacy {
+                        continue;
+                    }
+                    if input.of(&face.legacy) < Legacy::BLINK_THRESHOLD {
+                        let (_, y, z) = r.to_euler(EulerRot::XYZ);
+                        *r = Quat::from_euler(EulerRot::XYZ, *closed, y, z);
+                    }
+                }
+            }
+        }
+        for &(mesh, target) in &self.driven {
+            pose.weights[mesh][target] = 0.0;
+        }
+        for driver in &self.morphs {
+            let x = driver.offset + driver.gain * driver.input.value(face);
+            let w = driver.curve.apply(x).clamp(0.0, 1.0);
+            for &(mesh, target, scale) in &driver.binds {
+                pose.weights[mesh][target] += w * scale;
+            }
+        }
+        for &(mesh, target) in &self.driven {
+            let w = &mut pose.weights[mesh][target];
+            *w = w.clamp(0.0, 1.0);
+        }
+    }
+}

@@ -1,0 +1,190 @@
+//! Poses, world transforms, joint (skinning) matrices, CPU skinning and head framing.
+
+use glam::{Mat4, Quat, Vec3};
+
+use crate::load::Avatar;
+
+/// What the mapping writes each frame: local rotations of every node and morph weights of
+/// every mesh.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pose {
+    pub rotations: Vec<Quat>,
+    pub weights: Vec<Vec<f32>>,
+}
+
+impl Pose {
+    /// The file's rest pose and default morph weights.
+    pub fn rest(avatar: &Avatar) -> Pose {
+        Pose {
+            rotations: avatar.nodes.iter().map(|n| n.rotation).collect(),
+            weights: avatar
+                .meshes
+                .iter()
+                .map(|m| m.default_weights.clone())
+                .collect(),
+        }
+    }
+}
+
+/// Parents before children, every node once.
+pub fn node_order(avatar: &Avatar) -> Vec<usize> {
+    let mut order = Vec::with_capacity(avatar.nodes.len());
+    let mut stack: Vec<usize> = (0..avatar.nodes.len())
+        .rev()
+        .filter(|&i| avatar.nodes[i].parent.is_none())
+        .collect();
+    while let Some(n) = stack.pop() {
+        order.push(n);
+        stack.extend(avatar.nodes[n].children.iter().rev());
+    }
+    order
+}
+
+/// World matrix of every node: `placement · facing · parent chain · local`.
+pub fn world_matrices(avatar: &Avatar, rotations: &[Quat], placement: Mat4) -> Vec<Mat4> {
+    let top = placement * Mat4::from_quat(avatar.facing);
+    let mut world = vec![Mat4::IDENTITY; avatar.nodes.len()];
+    for n in node_order(avatar) {
+        let node = &avatar.nodes[n];
+        let parent = node.parent.map_or(top, |p| world[p]);
+        world[n] = parent * node.local_matrix(rotations[n]);
+    }
+    world
+}
+
+/// The glTF joint matrices of a skinned mesh node:
+/// `inverse(world(mesh node)) · world(joint) · inverseBindMatrix`, so that
+/// `world(mesh node) · Σ wᵢ·jointᵢ · p` is the skinned world position.
+pub fn joint_matrices(avatar: &Avatar, mesh_node: usize, world: &[Mat4]) -> Vec<Mat4> {
+    let Some(skin) = avatar.nodes[mesh_node].skin else {
+        return Vec::new();
+    };
+    let skin = &avatar.skins[skin];
+    let inverse_mesh = world[mesh_node].inverse();
+    skin.joints
+        .iter()
+        .zip(&skin.inverse_bind_matrices)
+        .map(|(&joint, ibm)| inverse_mesh * world[joint] * *ibm)
+        .collect()
+}
+
+/// World positions of one primitive's vertices (CPU linear blend skinning), from the given
+/// (possibly morphed) positions.
+pub fn skin_positions(
+    avatar: &Avatar,
+    mesh_node: usize,
+    primitive: usize,
+    positions: &[Vec3],
+    world: &[Mat4],
+) -> Vec<Vec3> {
+    let node = &avatar.nodes[mesh_node];
+    let mesh = &avatar.meshes[node.mesh.expect("a mesh node")];
+    let prim = &mesh.primitives[primitive];
+    let model = world[mesh_node];
+    if prim.joints.is_empty() || node.skin.is_none() {
+        return positions
+            .iter()
+            .map(|p| model.transform_point3(*p))
+            .collect();
+    }
+    let joints = joint_matrices(avatar, mesh_node, world);
+    positions
+        .iter()
+        .zip(prim.joints.iter().zip(&prim.weights))
+        .map(|(p, (j, w))| {
+            let mut skin = Mat4::ZERO;
+            for k in 0..4 {
+                if w[k] > 0.0 {
+                    skin += joints[j[k] as usize] * w[k];
+                }
+            }
+            model.transform_point3(skin.transform_point3(*p))
+        })
+        .collect()
+}
+
+/// An axis-aligned box.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bounds {
+    pub min: Vec3,
+    pub max: Vec3,
+}
+
+impl Bounds {
+    fn of(points: impl Iterator<Item = Vec3>) -> Option<Bounds> {
+        let mut b: Option<Bounds> = None;
+        for p in points {
+            b = Some(match b {
+                None => Bounds { min: p, max: p },
+                Some(b) => Bounds {
+                    min: b.min.min(p),
+                    max: b.max.max(p),
+                },
+            });
+        }
+        b
+    }
+
+    pub fn center(&self) -> Vec3 {
+        (self.min + self.max) * 0.5
+    }
+
+    pub fn size(&self) -> Vec3 {
+        self.max - self.min
+    }
+}
+
+/// Where the avatar's head is at rest (world space with the given placement): the bounds of
+/// the vertices mostly weighted to the head bone or its children, else the whole model.
+/// Also returns the bounds of the whole avatar.
+pub fn head_bounds(
+    avatar: &Avatar,
+    head: Option<usize>,
+    placement: Mat4,
+) -> Option<(Bounds, Bounds)> {
+    let pose = Pose::rest(avatar);
+    let world = world_matrices(avatar, &pose.rotations, placement);
+    let under_head = |mut n: usize| -> bool {
+        let Some(h) = head else { return false };
+        loop {
+            if n == h {
+                return true;
+            }
+            match avatar.nodes[n].parent {
+                Some(p) => n = p,
+                None => return false,
+            }
+        }
+    };
+    let mut all = Vec::new();
+    let mut head_points = Vec::new();
+    for n in avatar.mesh_nodes() {
+        let node = &avatar.nodes[n];
+        let mesh = &avatar.meshes[node.mesh.expect("a mesh node")];
+        for (pi, prim) in mesh.primitives.iter().enumerate() {
+            let points = skin_positions(avatar, n, pi, &prim.positions, &world);
+            for (v, p) in points.iter().enumerate() {
+                let on_head = match (node.skin, prim.joints.get(v)) {
+                    (Some(skin), Some(j)) => {
+                        let joints = &avatar.skins[skin].joints;
+                        let w = prim.weights[v];
+                        let head_weight: f32 = (0..4)
+                            .filter(|&k| under_head(joints[j[k] as usize]))
+                            .map(|k| w[k])
+                            .sum();
+                        head_weight > 0.5
+                    }
+                    _ => under_head(n),
+                };
+                if on_head {
+                    head_points.push(*p);
+                }
+            }
+            all.extend(points);
+        }
+    }
+    let whole = Bounds::of(all.iter().copied())?;
+    // Without a head bone the whole model is framed.
+    let head = Bounds::of(head_points.into_iter()).unwrap_or(whole);
+    Some((head, whole))
+}

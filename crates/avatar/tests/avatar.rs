@@ -1,0 +1,367 @@
+//! Loading, skinning matrices, morphs and default mappings, on a hand-built glTF, Khronos
+//! samples (Debian's assimp-testmodels) and the shared real avatars.
+
+mod common;
+
+use std::collections::HashMap;
+use std::f32::consts::FRAC_PI_2;
+use std::path::Path;
+
+use glam::{Mat4, Quat, Vec3};
+use kamen_avatar::{
+    Avatar, Face, Format, LoadError, Morpher, Pose, Rig, Role, external_uris, find_bone,
+    joint_matrices, world_matrices,
+};
+
+const SAMPLES: &str = "/usr/share/assimp/models/glTF2";
+
+fn load_file(path: &Path) -> Result<Avatar, LoadError> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut resources = HashMap::new();
+    for uri in external_uris(&bytes).unwrap() {
+        let file = path.parent().unwrap().join(&uri);
+        resources.insert(uri, std::fs::read(file).unwrap());
+    }
+    Avatar::load(&bytes, &resources)
+}
+
+fn assert_mat_eq(a: Mat4, b: Mat4, what: &str) {
+    assert!(
+        a.abs_diff_eq(b, 1e-5),
+        "{what}:\n got      {a:?}\n expected {b:?}"
+    );
+}
+
+fn face() -> Face {
+    Face::default()
+}
+
+#[test]
+fn tiny_gltf_joint_matrices_match_hand_computed() {
+    let avatar = Avatar::load(&common::tiny_gltf(), &HashMap::new()).unwrap();
+    assert_eq!(avatar.nodes.len(), 4);
+    assert_eq!(avatar.nodes[2].parent, Some(1));
+    let mut pose = Pose::rest(&avatar);
+    let world = world_matrices(&avatar, &pose.rotations, Mat4::IDENTITY);
+
+    // By hand: Armature = T(0,1,0)·Ry(90°); Neck = Armature·T(0,0.5,0); Head = Neck·T(0,0.2,0)·Rx(90°).
+    let armature = Mat4::from_translation(Vec3::Y) * Mat4::from_rotation_y(FRAC_PI_2);
+    let neck = armature * Mat4::from_translation(Vec3::new(0.0, 0.5, 0.0));
+    let head =
+        neck * Mat4::from_translation(Vec3::new(0.0, 0.2, 0.0)) * Mat4::from_rotation_x(FRAC_PI_2);
+    assert_mat_eq(world[0], armature, "armature world");
+    assert_mat_eq(world[2], head, "head world");
+    // At rest the skin is in its bind pose: every joint matrix is the identity.
+    for (i, j) in joint_matrices(&avatar, 3, &world).iter().enumerate() {
+        assert_mat_eq(*j, Mat4::IDENTITY, &format!("rest joint {i}"));
+    }
+
+    // Turn the neck by 30° about its local Z: joint matrix of the head =
+    // inverse(world(Body)) · world(Head) · IBM(Head), all by hand.
+    let turn = Quat::from_rotation_z(30f32.to_radians());
+    pose.rotations[1] = turn;
+    let world = world_matrices(&avatar, &pose.rotations, Mat4::IDENTITY);
+    let neck_posed =
+        armature * Mat4::from_translation(Vec3::new(0.0, 0.5, 0.0)) * Mat4::from_quat(turn);
+    let head_posed = neck_posed
+        * Mat4::from_translation(Vec3::new(0.0, 0.2, 0.0))
+        * Mat4::from_rotation_x(FRAC_PI_2);
+    let body = armature; // Body has no transform of its own
+    let head_ibm = (Mat4::from_translation(Vec3::new(0.0, 0.7, 0.0))
+        * Mat4::from_rotation_x(FRAC_PI_2))
+    .inverse();
+    let neck_ibm = Mat4::from_translation(Vec3::new(0.0, 0.5, 0.0)).inverse();
+    let joints = joint_matrices(&avatar, 3, &world);
+    assert_mat_eq(
+        joints[0],
+        body.inverse() * neck_posed * neck_ibm,
+        "neck joint",
+    );
+    assert_mat_eq(
+        joints[1],
+        body.inverse() * head_posed * head_ibm,
+        "head joint",
+    );
+    // The neck-bound vertex sits on the neck pivot and does not move; the head vertex swings.
+    let skinned = kamen_avatar::skeleton::skin_positions(
+        &avatar,
+        3,
+        0,
+        &avatar.meshes[0].primitives[0].positions,
+        &world,
+    );
+    assert!(skinned[0].abs_diff_eq(body.transform_point3(Vec3::new(0.0, 0.5, 0.0)), 1e-5));
+    let expected = world[3] * joints[1];
+    assert!(skinned[1].abs_diff_eq(expected.transform_point3(Vec3::new(0.0, 0.8, 0.1)), 1e-5));
+}
+
+#[test]
+fn tiny_gltf_sparse_morph_is_read_and_mapped_by_name() {
+    let avatar = Avatar::load(&common::tiny_gltf(), &HashMap::new()).unwrap();
+    let mesh = &avatar.meshes[0];
+    assert_eq!(mesh.target_names, ["h_expressions.MouthOpen_h"]);
+    let target = &mesh.primitives[0].targets[0];
+    assert_eq!(
+        target.vertices,
+        [1],
+        "only the vertex the sparse accessor moves"
+    );
+    assert_eq!(target.positions, [Vec3::new(0.0, -0.1, 0.0)]);
+
+    let rig = Rig::new(&avatar, None).unwrap();
+    let mut pose = Pose::rest(&avatar);
+    let mut f = face();
+    f.mouth.open = 0.75;
+    rig.apply(&avatar, &f, &mut pose);
+    assert_eq!(pose.weights[0], [0.75]);
+    // A shape in the frame wins over the derived value.
+    f.shapes.insert("jawOpen".into(), 0.2);
+    rig.apply(&avatar, &f, &mut pose);
+    assert_eq!(pose.weights[0], [0.2]);
+
+    let prim = &mesh.primitives[0];
+    let mut morpher = Morpher::new(prim);
+    assert!(morpher.update(prim, &[0.5]));
+    assert!(morpher.positions[1].abs_diff_eq(Vec3::new(0.0, 0.75, 0.1), 1e-6));
+    assert_eq!(morpher.positions[0], prim.positions[0]);
+    assert!(!morpher.update(prim, &[0.5]), "same weights: nothing to do");
+    assert!(morpher.update(prim, &[0.0]));
+    assert_eq!(morpher.positions, prim.positions, "back to rest");
+}
+
+#[test]
+fn default_head_mapping_turns_the_head_about_the_avatars_own_axes() {
+    let avatar = Avatar::load(&common::tiny_gltf(), &HashMap::new()).unwrap();
+    let rig = Rig::new(&avatar, None).unwrap();
+    assert_eq!(find_bone(&avatar, Role::Head), Some(2));
+    assert_eq!(find_bone(&avatar, Role::Neck), Some(1));
+    let mut pose = Pose::rest(&avatar);
+    let mut f = face();
+    f.head.yaw = 0.4;
+    rig.apply(&avatar, &f, &mut pose);
+    let rest = world_matrices(&avatar, &Pose::rest(&avatar).rotations, Mat4::IDENTITY);
+    let posed = world_matrices(&avatar, &pose.rotations, Mat4::IDENTITY);
+    // World rotation of the head = Ry(0.4) · rest world rotation, whatever the bones' frames.
+    let (_, rest_rot, _) = rest[2].to_scale_rotation_translation();
+    let (_, posed_rot, _) = posed[2].to_scale_rotation_translation();
+    let expected = Quat::from_rotation_y(0.4) * rest_rot;
+    assert!(
+        posed_rot.dot(expected).abs() > 0.9999,
+        "{posed_rot:?} vs {expected:?}"
+    );
+}
+
+#[test]
+fn simple_skin_joint_matrices_match_hand_computed() {
+    let avatar = load_file(&Path::new(SAMPLES).join("simple_skin/simple_skin.gltf")).unwrap();
+    assert_eq!(avatar.skins[0].joints, [1, 2]);
+    let ibm = Mat4::from_translation(Vec3::new(-0.5, -1.0, 0.0));
+    assert_mat_eq(
+        avatar.skins[0].inverse_bind_matrices[1],
+        ibm,
+        "IBM from the file",
+    );
+    let mut pose = Pose::rest(&avatar);
+    let angle = 50f32.to_radians();
+    pose.rotations[2] = Quat::from_rotation_z(angle);
+    let world = world_matrices(&avatar, &pose.rotations, Mat4::IDENTITY);
+    let joints = joint_matrices(&avatar, 0, &world);
+    // Mesh node at the origin, joint 1 at (0,1,0), joint 2 its child rotated about Z.
+    let j1 = Mat4::from_translation(Vec3::Y) * ibm;
+    let j2 = Mat4::from_translation(Vec3::Y) * Mat4::from_rotation_z(angle) * ibm;
+    assert_mat_eq(joints[0], j1, "joint 1");
+    assert_mat_eq(joints[1], j2, "joint 2");
+    // Vertex 9 = (1, 2, 0) is weighted to joint 2 only (the top of the strip).
+    let prim = &avatar.meshes[0].primitives[0];
+    assert_eq!(prim.positions[9], Vec3::new(1.0, 2.0, 0.0));
+    let skinned = kamen_avatar::skeleton::skin_positions(&avatar, 0, 0, &prim.positions, &world);
+    let w = prim.weights[9];
+    let by_hand = (j1 * w[0] + j2 * w[1]).transform_point3(prim.positions[9]);
+    assert!(
+        skinned[9].abs_diff_eq(by_hand, 1e-5),
+        "{:?} vs {by_hand:?}",
+        skinned[9]
+    );
+    assert!(
+        skinned[9].distance(prim.positions[9]) > 0.3,
+        "the top of the strip bends"
+    );
+}
+
+#[test]
+fn animated_morph_cube_with_external_bin() {
+    let path =
+        Path::new(SAMPLES).join("glTF-Sample-Models/AnimatedMorphCube-glTF/AnimatedMorphCube.gltf");
+    let bytes = std::fs::read(&path).unwrap();
+    assert_eq!(external_uris(&bytes).unwrap(), ["AnimatedMorphCube.bin"]);
+    assert!(matches!(
+        Avatar::load(&bytes, &HashMap::new()),
+        Err(LoadError::MissingResource(uri)) if uri == "AnimatedMorphCube.bin"
+    ));
+    let avatar = load_file(&path).unwrap();
+    // This copy has no `extras.targetNames`: the targets get positional names.
+    assert_eq!(avatar.meshes[0].target_names, ["target0", "target1"]);
+    let prim = &avatar.meshes[0].primitives[0];
+    assert_eq!(prim.targets.len(), 2);
+    assert!(prim.targets.iter().all(|t| !t.vertices.is_empty()));
+}
+
+#[test]
+fn valid_plain_avatars_load_with_65_mapped_morphs() {
+    for name in [
+        "valid_white_m_1_casual.plain.glb",
+        "valid_asian_f_1_default.plain.glb",
+    ] {
+        let avatar = load_file(&kamen_testdata::avatar_path(name)).unwrap();
+        let (mi, head) = avatar
+            .meshes
+            .iter()
+            .enumerate()
+            .find(|(_, m)| m.name == "H_DDS_HighRes")
+            .expect("head mesh");
+        assert_eq!(head.target_names.len(), 65, "{name}");
+        assert!(
+            avatar
+                .images
+                .iter()
+                .all(|i| i.width > 0 && i.rgba.len() == (i.width * i.height * 4) as usize)
+        );
+        assert!(!avatar.images.is_empty(), "WebP textures decoded");
+        assert!(avatar.skins.iter().all(|s| s.joints.len() >= 84));
+        let rig = Rig::new(&avatar, None).unwrap();
+        let target = |n: &str| head.target_names.iter().position(|t| t == n).unwrap();
+        let open = target("h_expressions.MouthOpen_h");
+        let blink_l = target("h_expressions.LeyeClose_h");
+        let blink_r = target("h_expressions.ReyeClose_h");
+        let mut pose = Pose::rest(&avatar);
+        let mut f = face();
+        f.mouth.open = 0.8;
+        f.eyes.blink_l = 1.0;
+        rig.apply(&avatar, &f, &mut pose);
+        assert_eq!(pose.weights[mi][open], 0.8, "{name}");
+        assert_eq!(pose.weights[mi][blink_l], 1.0);
+        assert_eq!(pose.weights[mi][blink_r], 0.0);
+        assert!(
+            rig.summary.iter().any(|s| s.contains("LbrowUp_h")),
+            "{:?}",
+            rig.summary
+        );
+        // Head turns, through the conjugated rest frame of a bone under a scaled, rotated Hips.
+        let head_node = find_bone(&avatar, Role::Head).unwrap();
+        assert_eq!(avatar.nodes[head_node].name, "Head");
+        assert_eq!(
+            avatar.nodes[find_bone(&avatar, Role::LeftEye).unwrap()].name,
+            "LeftEye"
+        );
+        f.head.yaw = 0.5;
+        rig.apply(&avatar, &f, &mut pose);
+        assert!(
+            pose.rotations[head_node]
+                .dot(avatar.nodes[head_node].rotation)
+                .abs()
+                < 0.999
+        );
+        // The morph moves real vertices: the sparse open-mouth target is a few thousand.
+        let prim = &head.primitives[0];
+        let moved = prim.targets[open].vertices.len();
+        assert!(moved > 500 && moved < prim.positions.len(), "{moved}");
+        let mut morpher = Morpher::new(prim);
+        assert!(morpher.update(prim, &pose.weights[mi]));
+        let changed = morpher
+            .positions
+            .iter()
+            .zip(&prim.positions)
+            .filter(|(a, b)| a != b)
+            .count();
+        assert!(changed >= moved / 2, "{changed}");
+    }
+}
+
+#[test]
+fn valid_meshopt_avatar_names_the_missing_extension() {
+    let err = load_file(&kamen_testdata::avatar_path("valid_white_m_1_casual.glb")).unwrap_err();
+    let text = err.to_string();
+    assert!(text.contains("EXT_meshopt_compression"), "{text}");
+    assert!(
+        !text.starts_with("unsupported required glTF extensions: EXT_texture_webp"),
+        "{text}"
+    );
+    assert!(
+        matches!(err, LoadError::UnsupportedExtensions(ref e) if e == &["EXT_meshopt_compression"])
+    );
+}
+
+#[test]
+fn cryptovoxels_vrm0_humanoid_and_facing() {
+    let avatar = load_file(&kamen_testdata::avatar_path("cryptovoxels.vrm")).unwrap();
+    assert_eq!(avatar.format, Format::Vrm0);
+    let head = avatar.humanoid["head"];
+    assert_eq!(avatar.nodes[head].name, "Head");
+    assert_eq!(
+        find_bone(&avatar, Role::Neck),
+        Some(avatar.humanoid["neck"])
+    );
+    // VRM 0.x models face −Z; turned, the toes point to +Z and the avatar's left is +X.
+    let world = world_matrices(&avatar, &Pose::rest(&avatar).rotations, Mat4::IDENTITY);
+    let at = |bone: &str| world[avatar.humanoid[bone]].transform_point3(Vec3::ZERO);
+    assert!(
+        at("leftToes").z > at("leftFoot").z + 0.03,
+        "{} {}",
+        at("leftToes"),
+        at("leftFoot")
+    );
+    assert!(at("leftUpperLeg").x > 0.0 && at("rightUpperLeg").x < 0.0);
+    let rig = Rig::new(&avatar, None).unwrap();
+    let mut pose = Pose::rest(&avatar);
+    let mut f = face();
+    f.head.yaw = 0.3;
+    rig.apply(&avatar, &f, &mut pose);
+    let posed = world_matrices(&avatar, &pose.rotations, Mat4::IDENTITY);
+    let (_, rest_rot, _) = world[head].to_scale_rotation_translation();
+    let (_, posed_rot, _) = posed[head].to_scale_rotation_translation();
+    // Neck 35 % then head 65 %: the head's world rotation is the full yaw.
+    let expected = Quat::from_rotation_y(0.3) * rest_rot;
+    assert!(
+        posed_rot.dot(expected).abs() > 0.9999,
+        "{posed_rot:?} vs {expected:?}"
+    );
+}
+
+#[test]
+fn robot_expressive_bones_and_morphs() {
+    let avatar = load_file(&kamen_testdata::avatar_path("robot_expressive.glb")).unwrap();
+    assert_eq!(avatar.skins.len(), 4);
+    let head = find_bone(&avatar, Role::Head).unwrap();
+    assert_eq!(avatar.nodes[head].name, "Head");
+    let rig = Rig::new(&avatar, None).unwrap();
+    let mut pose = Pose::rest(&avatar);
+    let mut f = face();
+    f.mouth.open = 1.0;
+    rig.apply(&avatar, &f, &mut pose);
+    let surprised: Vec<f32> = avatar
+        .meshes
+        .iter()
+        .enumerate()
+        .filter_map(|(i, m)| {
+            m.target_names
+                .iter()
+                .position(|t| t == "Surprised")
+                .map(|t| pose.weights[i][t])
+        })
+        .collect();
+    assert_eq!(surprised, [1.0, 1.0, 1.0]);
+}
+
+#[test]
+fn name_normalization() {
+    use kamen_avatar::mapping::{normalize_bone_name, normalize_morph_name};
+    assert_eq!(normalize_bone_name("mixamorig:Head"), "head");
+    assert_eq!(normalize_bone_name("Bip001 Head"), "head");
+    assert_eq!(normalize_bone_name("J_Bip_C_Head"), "head");
+    assert_eq!(normalize_bone_name("Head_end"), "headend");
+    assert_eq!(
+        normalize_morph_name("h_expressions.LeyeClose_h"),
+        "leyeclose"
+    );
+    assert_eq!(normalize_morph_name("blendShape1.jawOpen"), "jawopen");
+}

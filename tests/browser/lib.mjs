@@ -1,0 +1,262 @@
+// Shared by kamen's browser tests and the animator benchmark: a real kamen-relay, headless
+// Chromium (playwright-core, software WebGL2), a publisher, pixel probes. Builds nothing: it
+// expects scripts/build-web.sh and `cargo build --release -p kamen-relay` to have run.
+
+import { spawn, execFileSync } from 'node:child_process';
+import { existsSync, mkdtempSync, rmSync } from 'node:fs';
+import { createServer } from 'node:net';
+import { tmpdir } from 'node:os';
+import path from 'node:path';
+import { fileURLToPath } from 'node:url';
+
+import { chromium } from 'playwright-core';
+
+export const ROOT = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..');
+export const MEDIA = process.env.KAMEN_MEDIA_DIR
+  ? path.resolve(process.env.KAMEN_MEDIA_DIR)
+  : path.resolve(ROOT, '../shared/media');
+export const SAMPLES = '/usr/share/assimp/models/glTF2';
+export const AVATAR_DIRS = [
+  path.join(ROOT, 'assets/avatars'),
+  path.join(MEDIA, 'avatars'),
+  path.join(SAMPLES, 'simple_skin'),
+  path.join(SAMPLES, 'glTF-Sample-Models/AnimatedMorphCube-glTF'),
+];
+export const TOKEN = 'kamen-browser-test';
+
+/** The kamen-relay binary: $CARGO_TARGET_DIR/release, else the workspace's target/release. */
+export function relayBinary() {
+  const dirs = [];
+  if (process.env.CARGO_TARGET_DIR) dirs.push(path.resolve(ROOT, process.env.CARGO_TARGET_DIR));
+  dirs.push(path.join(ROOT, 'target'));
+  for (const dir of dirs) {
+    const bin = path.join(dir, 'release', 'kamen-relay');
+    if (existsSync(bin)) return bin;
+  }
+  throw new Error(`kamen-relay not found in ${dirs.join(', ')}: run cargo build --release -p kamen-relay`);
+}
+
+export function checkBuilt() {
+  const wasm = path.join(ROOT, 'animator-web/dist/kamen_animator_bg.wasm');
+  if (!existsSync(wasm)) throw new Error(`${wasm} missing: run scripts/build-web.sh`);
+  for (const dir of AVATAR_DIRS) if (!existsSync(dir)) throw new Error(`${dir} missing`);
+}
+
+export async function freePort() {
+  return new Promise((resolve, reject) => {
+    const server = createServer();
+    server.once('error', reject);
+    server.listen(0, '127.0.0.1', () => {
+      const { port } = server.address();
+      server.close(() => resolve(port));
+    });
+  });
+}
+
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+export { sleep };
+
+/** Starts kamen-relay serving the animator, the test avatars and `configsDir`. */
+export async function startRelay({ port, configsDir }) {
+  port ??= await freePort();
+  const args = ['--port', String(port), '--token', TOKEN,
+    '--web-root', path.join(ROOT, 'animator-web/dist'), '--configs', configsDir];
+  for (const dir of AVATAR_DIRS) args.push('--avatars', dir);
+  const child = spawn(relayBinary(), args, { stdio: ['ignore', 'pipe', 'pipe'] });
+  let log = '';
+  child.stdout.on('data', (d) => { log += d; });
+  child.stderr.on('data', (d) => { log += d; });
+  const url = `http://127.0.0.1:${port}`;
+  const deadline = Date.now() + 15000;
+  for (;;) {
+    if (child.exitCode !== null) throw new Error(`kamen-relay exited: ${log}`);
+    try {
+      const r = await fetch(`${url}/healthz`);
+      if (r.ok) break;
+    } catch { /* not up yet */ }
+    if (Date.now() > deadline) {
+      child.kill('SIGKILL');
+      throw new Error(`kamen-relay did not start: ${log}`);
+    }
+    await sleep(100);
+  }
+  return {
+    url, port, child, log: () => log,
+    async stop(signal = 'SIGTERM') {
+      if (child.exitCode !== null || child.signalCode !== null) return;
+      const exited = new Promise((r) => child.once('exit', r));
+      child.kill(signal);
+      const timer = setTimeout(() => child.kill('SIGKILL'), 5000);
+      await exited;
+      clearTimeout(timer);
+    },
+  };
+}
+
+export function tempDir(prefix) {
+  return mkdtempSync(path.join(tmpdir(), prefix));
+}
+
+export function removeDir(dir) {
+  rmSync(dir, { recursive: true, force: true });
+}
+
+/**
+ * Headless Chromium with software WebGL2, on a fresh profile. Always close it: `close()` ends
+ * the browser process and removes the profile.
+ */
+export async function launchBrowser() {
+  const profile = tempDir('kamen-chromium-');
+  const context = await chromium.launchPersistentContext(profile, {
+    executablePath: '/usr/bin/chromium',
+    headless: true,
+    timeout: 30000,
+    viewport: { width: 960, height: 600 },
+    args: ['--headless', '--no-sandbox', '--disable-gpu', '--enable-unsafe-swiftshader',
+      '--use-angle=swiftshader', '--disable-quic', '--no-first-run',
+      '--disable-background-networking', '--disable-component-update', '--disable-sync',
+      '--disable-background-timer-throttling', '--disable-renderer-backgrounding',
+      '--disable-backgrounding-occluded-windows'],
+  });
+  const browser = {
+    async newPage({ viewport } = {}) {
+      const page = await context.newPage();
+      if (viewport) await page.setViewportSize(viewport);
+      return page;
+    },
+  };
+  const close = async () => {
+    await context.close().catch(() => {});
+    removeDir(profile);
+  };
+  return { browser, close };
+}
+
+/** Opens the animator with the given query; returns the page once every avatar settled. */
+export async function openAnimator(browser, relay, query, { viewport = { width: 960, height: 600 }, timeout = 60000 } = {}) {
+  const page = await browser.newPage({ viewport });
+  const logs = [];
+  page.on('console', (m) => logs.push(`${m.type()}: ${m.text()}`));
+  page.on('pageerror', (e) => logs.push(`pageerror: ${e.message}`));
+  page.logs = logs;
+  await page.goto(`${relay.url}/?${query}`);
+  try {
+    await page.waitForFunction(() => window.kamen && window.kamen.ready && window.kamen.frames > 3,
+      null, { timeout, polling: 100 });
+  } catch (e) {
+    throw new Error(`animator did not get ready (${query}): ${e.message}\n${logs.join('\n')}`);
+  }
+  return page;
+}
+
+export const hook = (page) => page.evaluate(() => JSON.parse(JSON.stringify(window.kamen)));
+
+/** Waits until `predicate(window.kamen)` (a function's source evaluated in the page) holds. */
+export async function waitHook(page, predicate, arg, timeout = 20000) {
+  try {
+    await page.waitForFunction(predicate, arg, { timeout, polling: 50 });
+  } catch (e) {
+    const k = await hook(page);
+    throw new Error(`timed out waiting for ${predicate}: ${JSON.stringify(k).slice(0, 1500)}`);
+  }
+}
+
+/**
+ * A publisher on `channel`, from a page of the relay's origin (browser WebSocket). `front` is
+ * the animator page, brought back to the front: hidden pages get ~1 animation frame a second.
+ */
+export async function publisher(browser, relay, channel, front) {
+  const page = await browser.newPage();
+  await page.goto(`${relay.url}/api/avatars`);
+  await page.evaluate(async ({ url }) => {
+    window.pub = new WebSocket(url);
+    await new Promise((ok, fail) => {
+      window.pub.onopen = ok;
+      window.pub.onerror = () => fail(new Error('publisher could not connect'));
+    });
+  }, { url: `${relay.url.replace('http', 'ws')}/ws/pub/${channel}?token=${TOKEN}` });
+  await front?.bringToFront();
+  let seq = 0;
+  return {
+    page,
+    /** Sends one kamen FaceFrame made of `groups` (head, eyes, mouth, brows, shapes, legacy). */
+    async send(groups) {
+      seq += 1;
+      const frame = { v: 1, seq, t_us: Date.now() * 1000, source: 'browser-test', face: true, ...groups };
+      await page.evaluate((text) => window.pub.send(text), JSON.stringify(frame));
+      return frame;
+    },
+    /** Streams the same pose at (at most) 25 fps for `ms`; returns the first and last seq. */
+    async stream(groups, ms = 400) {
+      const end = Date.now() + ms;
+      const first = (await this.send(groups)).seq;
+      let last = first;
+      while (Date.now() < end) {
+        await sleep(40);
+        last = (await this.send(groups)).seq;
+      }
+      return { first, last };
+    },
+    close: () => page.close().catch(() => {}),
+  };
+}
+
+/** Copies the canvas region (CSS px) into the page's `window.__snaps[name]`. */
+export async function snapshot(page, name, rect) {
+  return page.evaluate(({ name, rect }) => {
+    const canvas = document.getElementById('kamen-canvas');
+    const ratio = canvas.width / canvas.clientWidth;
+    const copy = document.createElement('canvas');
+    copy.width = canvas.width;
+    copy.height = canvas.height;
+    const g = copy.getContext('2d');
+    g.drawImage(canvas, 0, 0);
+    const [x, y, w, h] = rect ?? [0, 0, canvas.clientWidth, canvas.clientHeight];
+    const clamp = (v, hi) => Math.max(0, Math.min(hi, Math.round(v)));
+    const x0 = clamp(x * ratio, canvas.width - 1);
+    const y0 = clamp(y * ratio, canvas.height - 1);
+    const x1 = clamp((x + w) * ratio, canvas.width);
+    const y1 = clamp((y + h) * ratio, canvas.height);
+    const data = g.getImageData(x0, y0, Math.max(1, x1 - x0), Math.max(1, y1 - y0)).data;
+    window.__snaps = window.__snaps || {};
+    window.__snaps[name] = data;
+    let drawn = 0;
+    for (let i = 3; i < data.length; i += 4) if (data[i] > 0) drawn += 1;
+    return { pixels: data.length / 4, drawn, fraction: drawn / (data.length / 4) };
+  }, { name, rect });
+}
+
+/** Fraction of pixels that changed by more than 24 (any channel) between two snapshots. */
+export async function changed(page, a, b) {
+  return page.evaluate(({ a, b }) => {
+    const p = window.__snaps[a];
+    const q = window.__snaps[b];
+    if (!p || !q || p.length !== q.length) throw new Error(`snapshots ${a}/${b} differ in size`);
+    let n = 0;
+    for (let i = 0; i < p.length; i += 4) {
+      if (Math.abs(p[i] - q[i]) > 24 || Math.abs(p[i + 1] - q[i + 1]) > 24
+        || Math.abs(p[i + 2] - q[i + 2]) > 24 || Math.abs(p[i + 3] - q[i + 3]) > 24) n += 1;
+    }
+    return n / (p.length / 4);
+  }, { a, b });
+}
+
+/** Waits for a couple of rendered frames after a state change. */
+export async function settle(page, frames = 3) {
+  const start = await page.evaluate(() => window.kamen.frames);
+  await page.waitForFunction((s) => window.kamen.frames >= s, start + frames, { timeout: 20000, polling: 30 });
+}
+
+/** The angle (radians) between two quaternions [x, y, z, w]. */
+export function angleBetween(a, b) {
+  const dot = Math.abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]);
+  return 2 * Math.acos(Math.min(1, dot));
+}
+
+export function gitRevision() {
+  try {
+    return execFileSync('git', ['-C', ROOT, 'rev-parse', '--short', 'HEAD']).toString().trim();
+  } catch {
+    return 'unknown';
+  }
+}

@@ -1,0 +1,358 @@
+// kamen-animator in headless Chromium against a real kamen-relay, driven by real websocket
+// frames. Run: node tests/browser/run.mjs (after scripts/build-web.sh and
+// cargo build --release -p kamen-relay). Screenshots go to docs/screenshots/.
+
+import assert from 'node:assert/strict';
+import { copyFileSync, readdirSync, writeFileSync } from 'node:fs';
+import path from 'node:path';
+import { after, before, describe, test } from 'node:test';
+
+import {
+  ROOT, angleBetween, changed, checkBuilt, hook, launchBrowser, openAnimator, publisher,
+  removeDir, settle, sleep, snapshot, startRelay, tempDir, waitHook,
+} from './lib.mjs';
+
+const SHOTS = path.join(ROOT, 'docs/screenshots');
+const VALID = 'valid_white_m_1_casual.plain.glb';
+const BG = 'background=%23202830';
+
+let relay;
+let browser;
+let closeBrowser;
+let configs;
+
+// The thesis's own format, for the VALID avatar: head from legacy nod/turn/rot, eyes from the
+// eye ratios (multipliers in the spirit of the thesis: degrees → radians for the head).
+const THESIS_CONFIG = {
+  bones: {
+    bone_jaw: null,
+    bone_head: 'Head',
+    bone_eye_L: 'LeftEye',
+    bone_eye_R: 'RightEye',
+    bone_eyelid_L: null,
+    bone_eyelid_R: null,
+    multipliers: { jaw: 0, head_rot: 1.0, head_nod: 0.0174533, head_turn: 0.0174533,
+      eye_L_V: 0.5, eye_L_H: 0.5, eye_R_V: 0.5, eye_R_H: 0.5 },
+    offsets: { head_rot: 0, head_nod: 0, head_turn: 0, eye_L_V: -0.25, eye_L_H: -0.25,
+      eye_R_V: -0.25, eye_R_H: -0.25 },
+    axis: { eye_H: 'y', eye_V: 'x' },
+  },
+  scale_factor: 1.0,
+  camera_position: { x: 0, y: 1.65, z: 0.6 },
+  camera_offsetY: 0.0,
+};
+
+before(async () => {
+  checkBuilt();
+  configs = tempDir('kamen-configs-');
+  // The project's own configs (kamen.json for the default avatar) beside the tests' ones.
+  for (const f of readdirSync(path.join(ROOT, 'configs')).filter((n) => n.endsWith('.json'))) {
+    copyFileSync(path.join(ROOT, 'configs', f), path.join(configs, f));
+  }
+  writeFileSync(path.join(configs, 'valid_white_m_1_casual.thesis.json'), JSON.stringify(THESIS_CONFIG));
+  writeFileSync(path.join(configs, 'broken.json'), '{"kamen_config": 1, "bones": [{"node": "Head", "from": "head.wobble", "axis": "y"}]}');
+  relay = await startRelay({ configsDir: configs });
+  ({ browser, close: closeBrowser } = await launchBrowser());
+});
+
+after(async () => {
+  await closeBrowser?.();
+  await relay?.stop();
+  if (configs) removeDir(configs);
+});
+
+describe('avatars load and render', () => {
+  const avatars = [
+    'valid_white_m_1_casual.plain.glb', 'valid_asian_f_1_default.plain.glb', 'robot_expressive.glb',
+    'cryptovoxels.vrm', 'simple_skin.gltf', 'AnimatedMorphCube.gltf',
+  ];
+  for (const name of avatars) {
+    test(name, async () => {
+      const page = await openAnimator(browser, relay, `avatar=/avatars/${name}&gui=0&${BG}&channel=load`);
+      try {
+        const k = await hook(page);
+        assert.deepEqual(k.errors, [], page.logs.join('\n'));
+        assert.equal(k.avatars[0].loaded, true);
+        const whole = await snapshot(page, 'all');
+        assert.ok(whole.fraction > 0.01, `canvas nearly blank: ${whole.fraction}`);
+        const head = await snapshot(page, 'head', k.avatars[0].head_rect);
+        assert.ok(head.fraction > 0.2, `head region nearly empty: ${JSON.stringify(head)} ${k.avatars[0].head_rect}`);
+      } finally {
+        await page.close();
+      }
+    });
+  }
+
+  test('the original VALID file names the unsupported extension on the page', async () => {
+    const page = await openAnimator(browser, relay, `avatar=/avatars/valid_white_m_1_casual.glb&gui=0&${BG}`);
+    try {
+      const box = page.locator('#kamen-errors');
+      await box.waitFor({ state: 'visible', timeout: 10000 });
+      const text = await box.textContent();
+      assert.match(text, /EXT_meshopt_compression/);
+      assert.match(text, /valid_white_m_1_casual\.glb/);
+    } finally {
+      await page.close();
+    }
+  });
+
+  test('a bad config is reported, naming the problem', async () => {
+    const page = await openAnimator(browser, relay, `avatar=/avatars/${VALID}&config=/configs/broken.json&gui=0`);
+    try {
+      const text = await page.locator('#kamen-errors').textContent();
+      assert.match(text, /head\.wobble/);
+    } finally {
+      await page.close();
+    }
+  });
+});
+
+/**
+ * Streams `pose`, waits for `until(kamen, arg)`, then snapshots `rect` (the neutral head
+ * region) and returns the hook and the fraction of it that changed from the `neutral` snapshot.
+ */
+async function poseChanges(page, pub, pose, until, label, rect, arg) {
+  const sent = await pub.stream(pose, 300);
+  await waitHook(page, until, arg);
+  await settle(page);
+  const k = await hook(page);
+  await snapshot(page, label, rect);
+  const fraction = await changed(page, 'neutral', label);
+  return { k, fraction, sent };
+}
+
+const NEUTRAL = {
+  head: { yaw: 0, pitch: 0, roll: 0, x: 0, y: 0, z: 0 },
+  eyes: { blink_l: 0, blink_r: 0, gaze_l: [0, 0], gaze_r: [0, 0] },
+  mouth: { open: 0, wide: 0, smile_l: 0, smile_r: 0, visemes: { a: 0, i: 0, u: 0, e: 0, o: 0 } },
+  brows: { up_l: 0, up_r: 0 },
+  // A tracker sends its whole set every frame; an absent group holds its last values.
+  shapes: { jawOpen: 0 },
+};
+
+/** Opens `avatar` on `channel` with a publisher, streams the neutral pose, snapshots the head. */
+async function neutralStart(avatar, channel) {
+  const page = await openAnimator(browser, relay, `avatar=/avatars/${avatar}&gui=0&${BG}&channel=${channel}`);
+  const pub = await publisher(browser, relay, channel, page);
+  await waitHook(page, () => window.kamen.connected);
+  await pub.stream(NEUTRAL, 300);
+  await waitHook(page, () => window.kamen.last_applied !== null);
+  await settle(page);
+  const neutral = await hook(page);
+  const rect = neutral.avatars[0].head_rect;
+  await snapshot(page, 'neutral', rect);
+  return { page, pub, neutral, rect };
+}
+
+describe('frames drive bones, morphs and pixels', () => {
+  test(`${VALID}: jaw open, blink and head yaw`, async () => {
+    const channel = 'drive-valid';
+    const { page, pub, neutral, rect } = await neutralStart(VALID, channel);
+    try {
+      await page.screenshot({ path: path.join(SHOTS, 'valid-neutral.png') });
+
+      await page.evaluate(() => window.kamenTrace()); // starts the per-frame trace
+      const open = await poseChanges(page, pub,
+        { ...NEUTRAL, mouth: { ...NEUTRAL.mouth, open: 1 }, shapes: { jawOpen: 1 } },
+        () => window.kamen.avatars[0].morphs['h_expressions.MouthOpen_h'] > 0.99, 'open', rect);
+      // Every frame sent arrived and was mapped, in order, whatever the render rate.
+      const trace = await page.evaluate(() => window.kamenTrace());
+      const seqs = trace.map((e) => e.seq);
+      const expected = Array.from({ length: open.sent.last - open.sent.first + 1 }, (_, i) => open.sent.first + i);
+      assert.deepEqual(seqs, expected, 'every frame arrived, in order');
+      assert.equal(trace.at(-1).morphs['h_expressions.MouthOpen_h'], 1);
+      assert.ok(open.fraction > 0.01, `jaw open changed ${open.fraction} of the head region`);
+      await page.screenshot({ path: path.join(SHOTS, 'valid-mouth-open.png') });
+
+      const blink = await poseChanges(page, pub,
+        { ...NEUTRAL, eyes: { ...NEUTRAL.eyes, blink_l: 1, blink_r: 1 } },
+        () => window.kamen.avatars[0].morphs['h_expressions.LeyeClose_h'] > 0.99
+          && window.kamen.avatars[0].morphs['h_expressions.MouthOpen_h'] < 0.01, 'blink', rect);
+      assert.equal(blink.k.avatars[0].morphs['h_expressions.ReyeClose_h'], 1);
+      assert.ok(blink.fraction > 0.002, `blink changed ${blink.fraction} of the head region`);
+      await page.screenshot({ path: path.join(SHOTS, 'valid-eyes-closed.png') });
+
+      const yaw = await poseChanges(page, pub,
+        { ...NEUTRAL, head: { ...NEUTRAL.head, yaw: 0.5 } },
+        () => window.kamen.avatars[0].morphs['h_expressions.LeyeClose_h'] < 0.01, 'yaw', rect);
+      const turned = angleBetween(yaw.k.avatars[0].bones.Head, neutral.avatars[0].bones.Head);
+      // Neck and head share the yaw (35 % / 65 %).
+      assert.ok(turned > 0.25 && turned < 0.4, `head bone turned ${turned} rad`);
+      assert.ok(yaw.fraction > 0.05, `head yaw changed ${yaw.fraction} of the head region`);
+      await page.screenshot({ path: path.join(SHOTS, 'valid-head-turned.png') });
+      assert.ok(yaw.k.latency_ms !== null && yaw.k.latency_ms < 1000, `latency ${yaw.k.latency_ms}`);
+    } finally {
+      await pub.close();
+      await page.close();
+    }
+  });
+
+  for (const [name, bone, morph] of [
+    ['robot_expressive.glb', 'Head', 'Surprised'],
+    ['cryptovoxels.vrm', 'Head', null],
+  ]) {
+    test(`${name}: head yaw${morph ? ' and mouth' : ''}`, async () => {
+      const channel = `drive-${name.split('.')[0]}`;
+      const { page, pub, neutral, rect } = await neutralStart(name, channel);
+      try {
+        const yaw = await poseChanges(page, pub, { ...NEUTRAL, head: { ...NEUTRAL.head, yaw: 0.6 } },
+          (b) => {
+            const q = window.kamen.avatars[0].bones[b];
+            return q && Math.abs(q[0]) + Math.abs(q[1]) + Math.abs(q[2]) > 0.1;
+          }, 'yaw', rect, bone);
+        assert.ok(angleBetween(yaw.k.avatars[0].bones[bone], neutral.avatars[0].bones[bone]) > 0.3);
+        assert.ok(yaw.fraction > 0.05, `head yaw changed ${yaw.fraction} of the head region`);
+        if (morph) {
+          const open = await poseChanges(page, pub, { ...NEUTRAL, mouth: { ...NEUTRAL.mouth, open: 1 } },
+            (m) => window.kamen.avatars[0].morphs[m] > 0.99, 'open', rect, morph);
+          assert.ok(open.fraction > 0.005, `mouth changed ${open.fraction}`);
+        }
+      } finally {
+        await pub.close();
+        await page.close();
+      }
+    });
+  }
+});
+
+/** The z of three.js's XYZ Euler angles of a quaternion [x, y, z, w]. */
+function eulerZ([x, y, z, w]) {
+  const m11 = 1 - 2 * (y * y + z * z);
+  const m12 = 2 * (x * y - z * w);
+  return Math.atan2(-m12, m11);
+}
+
+test('the default avatar (no ?avatar) with its kamen config: expressions for the README', async () => {
+  const channel = 'default-avatar';
+  const page = await openAnimator(browser, relay, `gui=0&${BG}&channel=${channel}`);
+  const pub = await publisher(browser, relay, channel, page);
+  try {
+    const k0 = await hook(page);
+    assert.deepEqual(k0.errors, []);
+    assert.equal(k0.avatars[0].url, '/avatars/kamen.glb');
+    // kamen.json is used: it maps morphs by their ARKit names.
+    assert.ok('jawOpen' in k0.avatars[0].morphs && 'eyeBlinkLeft' in k0.avatars[0].morphs, JSON.stringify(k0.avatars[0].mapping));
+    await waitHook(page, () => window.kamen.connected);
+    const poses = [
+      ['neutral', NEUTRAL, () => window.kamen.last_applied !== null],
+      ['mouth-open', { ...NEUTRAL, mouth: { ...NEUTRAL.mouth, open: 1, visemes: { ...NEUTRAL.mouth.visemes, a: 1 } }, shapes: { jawOpen: 1 } },
+        () => window.kamen.avatars[0].morphs.jawOpen > 0.99],
+      ['eyes-closed', { ...NEUTRAL, eyes: { ...NEUTRAL.eyes, blink_l: 1, blink_r: 1 } },
+        () => window.kamen.avatars[0].morphs.eyeBlinkLeft > 0.99 && window.kamen.avatars[0].morphs.jawOpen < 0.01],
+      ['smiling', { ...NEUTRAL, mouth: { ...NEUTRAL.mouth, smile_l: 1, smile_r: 1 } },
+        () => window.kamen.avatars[0].morphs.mouthSmileLeft > 0.99 && window.kamen.avatars[0].morphs.eyeBlinkLeft < 0.01],
+      ['head-turned', { ...NEUTRAL, head: { ...NEUTRAL.head, yaw: 0.5 } },
+        () => window.kamen.avatars[0].morphs.mouthSmileLeft < 0.01
+          && Math.abs(window.kamen.avatars[0].bones.Head[1]) > 0.2],
+    ];
+    let rect;
+    for (const [name, pose, until] of poses) {
+      await pub.stream(pose, 300);
+      await waitHook(page, until);
+      await settle(page);
+      rect ??= (await hook(page)).avatars[0].head_rect;
+      await snapshot(page, name, rect);
+      if (name !== 'neutral') {
+        const fraction = await changed(page, 'neutral', name);
+        // A smile moves few pixels on this stylised face; the others move many more.
+        const floor = name === 'smiling' ? 0.001 : 0.003;
+        assert.ok(fraction > floor, `${name} changed ${fraction} of the head region`);
+      }
+      await page.screenshot({ path: path.join(SHOTS, `kamen-${name}.png`) });
+    }
+  } finally {
+    await pub.close();
+    await page.close();
+  }
+});
+
+test('a thesis-format config drives its bones from legacy values', async () => {
+  const channel = 'thesis';
+  const page = await openAnimator(browser, relay,
+    `avatar=/avatars/${VALID}&config=/configs/valid_white_m_1_casual.thesis.json&gui=0&${BG}&channel=${channel}`);
+  const pub = await publisher(browser, relay, channel, page);
+  try {
+    const k0 = await hook(page);
+    assert.deepEqual(Object.keys(k0.avatars[0].bones).sort(), ['Head', 'LeftEye', 'RightEye']);
+    assert.deepEqual(k0.avatars[0].morphs, {}, 'a thesis config drives bones only');
+    await waitHook(page, () => window.kamen.connected);
+    // turn = 20° → rotation.y = 20 × 0.0174533 rad; nod = rot = 0; kamen's own groups ignored.
+    const legacy = { gap: 0.02, rot: 0, nod: 0, turn: 20, blinkL: 0.4, blinkR: 0.4,
+      eye_L_H: 0.5, eye_R_H: 0.5, eye_L_V: 0.5, eye_R_V: 0.5 };
+    await pub.stream({ ...NEUTRAL, mouth: { ...NEUTRAL.mouth, open: 1 }, legacy }, 300);
+    await waitHook(page, () => Math.abs(window.kamen.avatars[0].bones.Head[1]) > 0.1);
+    const q = (await hook(page)).avatars[0].bones.Head;
+    const expected = [0, Math.sin((20 * 0.0174533) / 2), 0, Math.cos((20 * 0.0174533) / 2)];
+    assert.ok(angleBetween(q, expected) < 1e-3, `Head ${q} vs ${expected}`);
+    // Eyes: x and y = 0.5 × 0.5 − 0.25 = 0; z keeps its rest value, as three.js's Euler does.
+    const eye = (await hook(page)).avatars[0].bones.LeftEye;
+    const z = eulerZ(k0.avatars[0].bones.LeftEye);
+    assert.ok(angleBetween(eye, [0, 0, Math.sin(z / 2), Math.cos(z / 2)]) < 1e-3, `LeftEye ${eye}`);
+  } finally {
+    await pub.close();
+    await page.close();
+  }
+});
+
+test('connection loss shows the notice, the pose holds, the page reconnects', async () => {
+  const lossConfigs = tempDir('kamen-configs-');
+  const own = await startRelay({ configsDir: lossConfigs });
+  const channel = 'loss';
+  const page = await openAnimator(browser, own, `avatar=/avatars/${VALID}&gui=0&${BG}&channel=${channel}`);
+  let pub = await publisher(browser, own, channel, page);
+  let again;
+  try {
+    await waitHook(page, () => window.kamen.connected);
+    await pub.stream({ ...NEUTRAL, mouth: { ...NEUTRAL.mouth, open: 0.8 }, shapes: { jawOpen: 0.8 },
+      head: { ...NEUTRAL.head, yaw: 0.3 } }, 300);
+    await waitHook(page, () => window.kamen.avatars[0].morphs['h_expressions.MouthOpen_h'] > 0.79);
+    const held = (await hook(page)).avatars[0];
+    await pub.close();
+    await own.stop('SIGKILL');
+    const notice = page.locator('#kamen-notice');
+    await notice.waitFor({ state: 'visible', timeout: 10000 });
+    assert.match(await notice.textContent(), /lost/);
+    await sleep(1200);
+    const k = await hook(page);
+    assert.equal(k.connected, false);
+    assert.deepEqual(k.avatars[0].morphs, held.morphs, 'morphs hold');
+    assert.deepEqual(k.avatars[0].bones, held.bones, 'bones hold');
+    await page.screenshot({ path: path.join(SHOTS, 'connection-lost.png') });
+    // The relay comes back on the same port: the page reconnects by itself (backoff ≤ 8 s).
+    again = await startRelay({ port: own.port, configsDir: lossConfigs });
+    await waitHook(page, () => window.kamen.connected, undefined, 20000);
+    await notice.waitFor({ state: 'hidden', timeout: 5000 }).catch(async () => {
+      // The relay says no tracker publishes yet: that notice is expected, not the loss one.
+      assert.doesNotMatch(await notice.textContent(), /lost/);
+    });
+  } finally {
+    await pub.close();
+    await page.close();
+    await again?.stop();
+    await own.stop('SIGKILL');
+    removeDir(lossConfigs);
+  }
+});
+
+test('8 avatars at once render, each with its own head', async () => {
+  const names = ['valid_white_m_1_casual.plain.glb', 'valid_asian_f_1_default.plain.glb',
+    'robot_expressive.glb', 'cryptovoxels.vrm', 'simple_skin.gltf', 'AnimatedMorphCube.gltf',
+    'robot_expressive.glb', 'cryptovoxels.vrm'];
+  const list = names.map((n, i) => `/avatars/${n}${i === 7 ? '@other' : ''}`).join(',');
+  const page = await openAnimator(browser, relay, `avatar=${list}&${BG}&channel=eight`,
+    { viewport: { width: 1280, height: 720 }, timeout: 120000 });
+  try {
+    const k = await hook(page);
+    assert.deepEqual(k.errors, []);
+    assert.equal(k.avatars.length, 8);
+    assert.deepEqual(k.avatars.map((a) => a.loaded), Array(8).fill(true));
+    assert.equal(k.avatars[7].channel, 'other');
+    for (const [i, a] of k.avatars.entries()) {
+      const s = await snapshot(page, `head${i}`, a.head_rect);
+      assert.ok(s.fraction > 0.1, `avatar ${i} (${names[i]}): ${JSON.stringify(s)}`);
+    }
+    await page.screenshot({ path: path.join(SHOTS, 'eight-avatars.png') });
+  } finally {
+    await page.close();
+  }
+});
