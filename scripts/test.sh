@@ -23,7 +23,7 @@ trap report EXIT
 
 stage setup scripts/setup.sh --test
 stage "cargo fmt" cargo fmt --all -- --check
-stage "cargo clippy" cargo clippy --workspace --all-targets -- -D warnings
+stage "cargo clippy" cargo clippy --workspace --all-targets --release -- -D warnings
 # Landmarks of MediaPipe itself for kamen-mesh's parity tests (rewritten only when stale).
 stage "mediapipe reference" "$KAMEN_MEDIAPIPE_PYTHON" bench/mediapipe_reference.py
 stage "cargo test" cargo test --workspace --release

@@ -1,0 +1,202 @@
+//! The inference stage: takes captured frames, tracks them, and fans the result out to the
+//! outputs and the preview. Also the replay loop, which feeds recorded frames to the same
+//! outputs.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use kamen_protocol::RecordedFrame;
+
+use crate::analysis::{Analyzer, Calibration};
+use crate::config::save_profile;
+use crate::control::Control;
+use crate::error::TrackerError;
+use crate::handoff::Handoff;
+use crate::log;
+use crate::outputs::Outputs;
+use crate::preview::PreviewFrame;
+use crate::publish::RelayStatus;
+use crate::record::Recording;
+use crate::source::{Frame, now_us, sleep_until};
+use crate::stats::{Meter, Progress, Snapshot};
+
+/// Progress lines on stderr (when there is no preview window) come this often.
+const PROGRESS_EVERY: Duration = Duration::from_secs(2);
+
+pub struct Pipeline {
+    pub analyzer: Analyzer,
+    pub outputs: Outputs,
+    pub control: Arc<Control>,
+    pub preview: Option<Arc<Handoff<PreviewFrame>>>,
+    /// Print progress lines (there is no window showing the FPS).
+    pub progress: bool,
+    pub calibration_frames: usize,
+    pub calibrate_at_start: bool,
+    /// Where a calibration is saved.
+    pub profile_path: Option<PathBuf>,
+}
+
+impl Pipeline {
+    /// Tracks until the frames end or a stop is requested. Returns the figures and the outputs
+    /// (still open, for the caller to finish).
+    pub fn run(mut self, feed: &Handoff<Frame>) -> Result<(Snapshot, Outputs), TrackerError> {
+        let mut meter = Meter::default();
+        let mut progress = Progress::new(PROGRESS_EVERY);
+        let relay = self.outputs.relay_status();
+        let mut calibration = self.calibrate_at_start.then(|| self.start_calibration());
+        while let Some(frame) = feed.pop() {
+            if self.control.stopped() {
+                break;
+            }
+            if self.control.take_calibration_request() {
+                calibration = Some(self.start_calibration());
+            }
+            if frame.discontinuity {
+                self.analyzer.restart();
+            }
+            let started = Instant::now();
+            let analysis = self.analyzer.analyze(&frame)?;
+            let inference = started.elapsed();
+            let landmarks = analysis.landmarks.filter(|_| analysis.params.face);
+            if let (Some(run), Some(points)) = (&mut calibration, &landmarks)
+                && let Some(profile) = run.push(points, frame.width, frame.height)
+            {
+                self.finish_calibration(profile)?;
+                calibration = None;
+            }
+            let record = RecordedFrame {
+                frame: frame.index,
+                t_us: frame.t_us,
+                face: landmarks.is_some(),
+                landmarks,
+                params: analysis.params,
+            };
+            self.outputs.emit(&record)?;
+            let now = Instant::now();
+            meter.record(now, record.face, inference);
+            let figures = meter.snapshot();
+            if let (Some(preview), Some(bgr)) = (&self.preview, frame.bgr) {
+                preview.push(PreviewFrame {
+                    bgr,
+                    landmarks: record.landmarks,
+                    fps: figures.fps,
+                    inference_ms: figures.inference_ms,
+                    calibration: calibration.as_ref().map(Calibration::progress),
+                });
+            }
+            if self.progress && progress.due(now) {
+                log::info(&progress_line(&figures, &relay));
+            }
+        }
+        if let Some(run) = calibration {
+            let (done, needed) = run.progress();
+            log::warn(&format!(
+                "calibration not finished: {done} of {needed} frames with a face; profile unchanged"
+            ));
+        }
+        Ok((meter.snapshot(), self.outputs))
+    }
+
+    fn start_calibration(&self) -> Calibration {
+        log::info(&format!(
+            "calibrating: look straight at the camera with a relaxed, neutral face ({} frames)",
+            self.calibration_frames
+        ));
+        Calibration::new(self.calibration_frames)
+    }
+
+    fn finish_calibration(&mut self, profile: kamen_rig::Profile) -> Result<(), TrackerError> {
+        if let Some(path) = &self.profile_path {
+            save_profile(path, &profile)?;
+            log::info(&format!("calibration saved to {}", path.display()));
+        } else {
+            log::warn("calibration applied but not saved: no config directory (use --profile)");
+        }
+        self.analyzer.set_profile(profile);
+        Ok(())
+    }
+}
+
+pub fn progress_line(figures: &Snapshot, relay: &RelayStatus) -> String {
+    format!(
+        "{} frames, {} with a face, {:.1} fps, inference {:.1} ms, relay {}",
+        figures.frames,
+        figures.faces,
+        figures.fps,
+        figures.inference_ms,
+        relay.get().label()
+    )
+}
+
+/// Publishes a recording at its original pace (or as fast as possible), with `seq` renumbered
+/// and `t_us` re-stamped to now, so that receivers see a live source.
+pub struct Replay<'a> {
+    pub path: &'a Path,
+    pub looping: bool,
+    pub fast: bool,
+    pub source_id: Option<String>,
+    pub control: &'a Control,
+}
+
+impl Replay<'_> {
+    pub fn run(&self, outputs: &mut Outputs) -> Result<Snapshot, TrackerError> {
+        let mut meter = Meter::default();
+        let mut progress = Progress::new(PROGRESS_EVERY);
+        let relay = outputs.relay_status();
+        let start = Instant::now();
+        let stop = self.control.stop_flag();
+        let mut seq = 0u64;
+        // Where the current pass starts on the replay's timeline.
+        let mut pass_offset = Duration::ZERO;
+        loop {
+            let mut first_t_us = None;
+            let mut last_rel = Duration::ZERO;
+            let mut frames_in_pass = 0u64;
+            for record in Recording::open(self.path)? {
+                if self.control.stopped() {
+                    return Ok(meter.snapshot());
+                }
+                let mut record = record?;
+                let first = *first_t_us.get_or_insert(record.t_us);
+                let rel = Duration::from_micros(record.t_us.saturating_sub(first));
+                last_rel = rel;
+                if !self.fast {
+                    sleep_until(start + pass_offset + rel, &stop);
+                }
+                let t_us = now_us();
+                record.t_us = t_us;
+                record.params.t_us = t_us;
+                record.params.seq = seq;
+                if let Some(id) = &self.source_id {
+                    record.params.source.clone_from(id);
+                }
+                outputs.emit(&record)?;
+                seq += 1;
+                frames_in_pass += 1;
+                let now = Instant::now();
+                meter.record(now, record.face, Duration::ZERO);
+                if progress.due(now) {
+                    log::info(&progress_line(&meter.snapshot(), &relay));
+                }
+            }
+            if frames_in_pass == 0 {
+                return Err(TrackerError::Recording {
+                    path: self.path.to_path_buf(),
+                    line: 0,
+                    reason: "no frames in the recording".into(),
+                });
+            }
+            if !self.looping || self.control.stopped() {
+                return Ok(meter.snapshot());
+            }
+            // The next pass starts one mean frame interval after this one's last frame.
+            let interval = if frames_in_pass > 1 {
+                last_rel / (frames_in_pass - 1) as u32
+            } else {
+                Duration::from_millis(40)
+            };
+            pass_offset += last_rel + interval;
+        }
+    }
+}

@@ -1,0 +1,387 @@
+//! The tracker binary on real faces: JSONL output, images, calibration, VMC, the preview.
+
+mod common;
+
+use std::net::UdpSocket;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use common::*;
+use kamen_protocol::RecordedFrame;
+use rosc::{OscPacket, OscType};
+
+const LIMIT: Duration = Duration::from_secs(120);
+
+/// Frames at least `margin` frames away from every labelled one.
+fn far_from(labelled: &[usize], frames: usize, margin: usize) -> Vec<usize> {
+    (0..frames)
+        .filter(|&i| labelled.iter().all(|&l| i.abs_diff(l) > margin))
+        .collect()
+}
+
+fn assert_blinks_visible(blink: impl Fn(usize) -> (f32, f32), clip: &kamen_testdata::GridClip) {
+    let closed = &clip.labels.eyes_closed_frames;
+    assert!(!closed.is_empty());
+    let shut = closed
+        .iter()
+        .filter(|&&i| {
+            let (l, r) = blink(i);
+            l > 0.5 && r > 0.5
+        })
+        .count();
+    assert!(
+        shut * 5 >= closed.len() * 4,
+        "only {shut} of {} labelled closed-eye frames have both blinks > 0.5",
+        closed.len()
+    );
+    let open = far_from(closed, clip.labels.frames, 2);
+    let open_ok = open
+        .iter()
+        .filter(|&&i| {
+            let (l, r) = blink(i);
+            l < 0.5 && r < 0.5
+        })
+        .count();
+    assert!(
+        open_ok * 20 >= open.len() * 19,
+        "only {open_ok} of {} open-eye frames have both blinks < 0.5",
+        open.len()
+    );
+}
+
+#[test]
+fn a_grid_clip_gives_one_line_per_frame_with_a_face_and_the_labelled_blinks() {
+    let clip = clip();
+    let output =
+        succeeds(
+            tracker()
+                .arg(&clip.path)
+                .args(["--no-preview", "--no-publish", "--jsonl", "-"]),
+        );
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    let frames = recorded_lines(&output.stdout);
+    assert_eq!(frames.len(), 75);
+    assert_eq!(frames.len(), clip.labels.frames);
+    for (i, f) in frames.iter().enumerate() {
+        assert_eq!(f.frame, i as u64);
+        assert_eq!(f.params.seq, i as u64);
+        assert!(f.face && f.params.face, "no face on frame {i}");
+        assert_eq!(f.landmarks.as_ref().map(Vec::len), Some(478));
+        assert_eq!(f.t_us, f.params.t_us);
+        assert_eq!(f.params.source, clip.name);
+        f.params.validate().expect("valid face frame");
+        let points = f.landmarks.as_ref().unwrap();
+        let [w, h] = clip.labels.size;
+        assert!(
+            points
+                .iter()
+                .all(|p| p[0] > 0.0 && p[0] < w as f32 && p[1] > 0.0 && p[1] < h as f32),
+            "landmarks in pixels inside the frame"
+        );
+    }
+    // The file's own clock: 25 fps, whatever the processing speed.
+    for pair in frames.windows(2) {
+        let dt = pair[1].t_us - pair[0].t_us;
+        assert!(dt.abs_diff(40_000) <= 1, "frames {dt} µs apart");
+    }
+    assert_blinks_visible(
+        |i| {
+            let e = frames[i].params.eyes.unwrap();
+            (e.blink_l, e.blink_r)
+        },
+        &clip,
+    );
+    let mean_open = |idx: &[usize]| {
+        idx.iter()
+            .map(|&i| frames[i].params.mouth.unwrap().open)
+            .sum::<f32>()
+            / idx.len() as f32
+    };
+    let (open, closed) = (
+        mean_open(&clip.labels.mouth_open_frames),
+        mean_open(&clip.labels.mouth_closed_frames),
+    );
+    assert!(open > closed + 0.1, "mouth.open {open} vs closed {closed}");
+    assert!(
+        stderr.contains("done: 75 frames, 75 with a face"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn an_image_is_tracked_once_in_static_mode() {
+    let photo = kamen_testdata::photo_path("astronaut.png");
+    let output =
+        succeeds(
+            tracker()
+                .arg(&photo)
+                .args(["--no-preview", "--no-publish", "--jsonl", "-"]),
+        );
+    let frames = recorded_lines(&output.stdout);
+    assert_eq!(frames.len(), 1);
+    assert!(frames[0].face);
+    assert_eq!(frames[0].landmarks.as_ref().map(Vec::len), Some(478));
+    assert_eq!(frames[0].params.source, "astronaut");
+}
+
+#[test]
+fn calibration_saves_a_profile_that_later_runs_load() {
+    let dir = tempfile::tempdir().unwrap();
+    let profile = dir.path().join("me/profile.json");
+    let clip = clip();
+    let output = succeeds(
+        tracker()
+            .arg(&clip.path)
+            .args(["--no-preview", "--no-publish", "--calibrate", "--profile"])
+            .arg(&profile),
+    );
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("calibration saved to"), "{stderr}");
+    let saved = kamen_rig::Profile::from_json(&std::fs::read_to_string(&profile).unwrap())
+        .expect("a valid profile");
+    assert!(
+        !saved.neutral_face.is_empty(),
+        "the user's own neutral face"
+    );
+
+    let output = succeeds(
+        tracker()
+            .arg(&clip.path)
+            .args(["--no-preview", "--no-publish", "--jsonl", "-", "--profile"])
+            .arg(&profile),
+    );
+    assert_eq!(recorded_lines(&output.stdout).len(), 75);
+}
+
+fn message_parts(packet: &OscPacket) -> Vec<(String, Vec<OscType>)> {
+    let OscPacket::Bundle(bundle) = packet else {
+        panic!("each datagram is one bundle")
+    };
+    bundle
+        .content
+        .iter()
+        .map(|p| match p {
+            OscPacket::Message(m) => (m.addr.clone(), m.args.clone()),
+            OscPacket::Bundle(_) => panic!("no nested bundles"),
+        })
+        .collect()
+}
+
+#[test]
+fn vmc_receivers_get_bones_then_blend_values_then_apply() {
+    let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
+    socket
+        .set_read_timeout(Some(Duration::from_millis(500)))
+        .unwrap();
+    let port = socket.local_addr().unwrap().port();
+    let clip = clip();
+    succeeds(
+        tracker()
+            .arg(&clip.path)
+            .args(["--no-preview", "--no-publish", "--fast", "--vmc"])
+            .arg(format!("127.0.0.1:{port}")),
+    );
+    let mut buf = [0u8; 65536];
+    let mut bundles = Vec::new();
+    while let Ok(n) = socket.recv(&mut buf) {
+        let (rest, packet) = rosc::decoder::decode_udp(&buf[..n]).expect("valid OSC");
+        assert!(rest.is_empty());
+        bundles.push(message_parts(&packet));
+    }
+    assert_eq!(bundles.len(), 75, "one bundle per frame");
+    let blend_names = [
+        "Blink_L", "Blink_R", "A", "I", "U", "E", "O", "Joy", "Angry", "Sorrow", "Fun",
+    ];
+    let mut last_time = -1.0;
+    let mut blinks = Vec::new();
+    for messages in &bundles {
+        let addrs: Vec<&str> = messages.iter().map(|(a, _)| a.as_str()).collect();
+        assert_eq!(addrs[0], "/VMC/Ext/OK");
+        assert_eq!(messages[0].1[0], OscType::Int(1), "avatar loaded");
+        assert_eq!(messages[0].1[3], OscType::Int(1), "tracking a face");
+        assert_eq!(addrs[1], "/VMC/Ext/T");
+        let OscType::Float(time) = messages[1].1[0] else {
+            panic!("T is a float")
+        };
+        assert!(time >= last_time);
+        last_time = time;
+        let bones: Vec<&str> = messages[2..6]
+            .iter()
+            .map(|(addr, args)| {
+                assert_eq!(addr, "/VMC/Ext/Bone/Pos");
+                assert_eq!(args.len(), 8, "name, position, quaternion");
+                assert!(
+                    args[1..]
+                        .iter()
+                        .all(|a| matches!(a, OscType::Float(f) if f.is_finite()))
+                );
+                let q: Vec<f32> = args[4..]
+                    .iter()
+                    .map(|a| if let OscType::Float(f) = a { *f } else { 0.0 })
+                    .collect();
+                let norm = q.iter().map(|v| v * v).sum::<f32>().sqrt();
+                assert!((norm - 1.0).abs() < 1e-3, "unit quaternion");
+                match &args[0] {
+                    OscType::String(name) => name.as_str(),
+                    other => panic!("bone name {other:?}"),
+                }
+            })
+            .collect();
+        assert_eq!(bones, ["Neck", "Head", "LeftEye", "RightEye"]);
+        let mut values = Vec::new();
+        for ((addr, args), name) in messages[6..17].iter().zip(blend_names) {
+            assert_eq!(addr, "/VMC/Ext/Blend/Val");
+            assert_eq!(args[0], OscType::String(name.into()));
+            let OscType::Float(v) = args[1] else {
+                panic!("blend value is a float")
+            };
+            assert!((0.0..=1.0).contains(&v));
+            values.push(v);
+        }
+        assert_eq!(messages[17], ("/VMC/Ext/Blend/Apply".into(), vec![]));
+        assert_eq!(messages.len(), 18);
+        blinks.push((values[0], values[1]));
+    }
+    assert_blinks_visible(|i| blinks[i], &clip);
+}
+
+#[test]
+fn no_display_means_no_preview_and_never_an_abort() {
+    let clip = clip();
+    for (display, expected) in [
+        (None, "no display (DISPLAY is not set)"),
+        (Some(":93"), "cannot open display :93"),
+    ] {
+        let mut cmd = tracker();
+        cmd.arg(&clip.path).args(["--no-publish", "--fast"]);
+        match display {
+            Some(d) => cmd.env("DISPLAY", d),
+            None => cmd.env_remove("DISPLAY"),
+        };
+        let output = run_within(&mut cmd, LIMIT);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(output.status.success(), "{stderr}");
+        let said: Vec<_> = stderr
+            .lines()
+            .filter(|l| l.contains("running without a preview"))
+            .collect();
+        assert_eq!(said.len(), 1, "said once: {stderr}");
+        assert!(said[0].contains(expected), "{stderr}");
+        assert!(stderr.contains("done: 75 frames"), "{stderr}");
+    }
+}
+
+#[test]
+fn the_preview_runs_under_xvfb() {
+    let clip = clip();
+    let started = Instant::now();
+    let output = succeeds(
+        Command::new("xvfb-run")
+            .args(["-a", env!("CARGO_BIN_EXE_kamen-tracker")])
+            .arg(&clip.path)
+            .args(["--no-publish", "--fast"])
+            .env(
+                "XDG_CONFIG_HOME",
+                std::env::temp_dir().join("kamen-no-config"),
+            ),
+    );
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!stderr.contains("without a preview"), "{stderr}");
+    assert!(
+        stderr.contains("done: 75 frames, 75 with a face"),
+        "{stderr}"
+    );
+    eprintln!("preview under Xvfb: {:?} wall, {stderr}", started.elapsed());
+}
+
+#[test]
+fn a_recording_replays_as_fast_as_asked_with_renumbered_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let (recording, original) = record_clip(dir.path());
+
+    // --loop goes on, seq still counting up, until interrupted.
+    let looping = Running::spawn(tracker().args(["--replay"]).arg(&recording).args([
+        "--no-publish",
+        "--fast",
+        "--loop",
+        "--jsonl",
+        "-",
+    ]));
+    let mut seqs = Vec::new();
+    while seqs.len() < 200 {
+        let (_, line) = looping
+            .next_line(Duration::from_secs(30))
+            .expect("the loop keeps going");
+        let frame: RecordedFrame = serde_json::from_str(&line).unwrap();
+        assert_eq!(
+            frame.frame,
+            seqs.len() as u64 % 75,
+            "the recording starts again"
+        );
+        seqs.push(frame.params.seq);
+    }
+    interrupt(&looping.child);
+    let (status, rest, stderr) = looping.finish(Duration::from_secs(10));
+    assert!(status.success(), "Ctrl-C is a clean stop: {stderr}");
+    seqs.extend(
+        rest.iter()
+            .map(|(_, l)| serde_json::from_str::<RecordedFrame>(l).unwrap().params.seq),
+    );
+    assert_eq!(seqs, (0..seqs.len() as u64).collect::<Vec<_>>());
+
+    let output = succeeds(tracker().args(["--replay"]).arg(&recording).args([
+        "--no-publish",
+        "--fast",
+        "--jsonl",
+        "-",
+        "--source-id",
+        "replayed",
+    ]));
+    let replayed = recorded_lines(&output.stdout);
+    assert_eq!(replayed.len(), 75);
+    for (i, (a, b)) in original.iter().zip(&replayed).enumerate() {
+        assert_eq!(b.params.seq, i as u64);
+        assert_eq!(b.params.source, "replayed");
+        assert_eq!(a.landmarks, b.landmarks, "lossless");
+        let mut restamped = b.params.clone();
+        restamped.t_us = a.params.t_us;
+        restamped.seq = a.params.seq;
+        restamped.source = a.params.source.clone();
+        assert_eq!(restamped, a.params);
+    }
+}
+
+#[test]
+fn a_live_source_hands_on_only_the_newest_frames() {
+    // A file read as a stream is the camera path without a camera: OpenCV delivers frames as
+    // fast as it decodes them, far faster than inference, so most are skipped.
+    let url = format!("file://{}", clip().path.display());
+    let output = run_within(
+        tracker()
+            .arg(&url)
+            .args(["--no-preview", "--no-publish", "--jsonl", "-"]),
+        LIMIT,
+    );
+    let lines = stderr_lines(&output);
+    assert_eq!(output.status.code(), Some(1), "{lines:#?}");
+    assert!(
+        lines
+            .last()
+            .unwrap()
+            .ends_with("stopped delivering frames (unplugged, or taken by another program?)"),
+        "a live source that ends is an error: {lines:#?}"
+    );
+    let frames = recorded_lines(&output.stdout);
+    assert!(!frames.is_empty());
+    let seqs: Vec<u64> = frames.iter().map(|f| f.params.seq).collect();
+    assert!(seqs.windows(2).all(|w| w[1] > w[0]), "in order: {seqs:?}");
+    let skipped = seqs.last().unwrap() + 1 - seqs.len() as u64;
+    assert!(skipped > 0, "nothing skipped: {seqs:?}");
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains(&format!("{skipped} frames of the live source skipped"))),
+        "{lines:#?}"
+    );
+    assert!(frames.iter().all(|f| f.face));
+}
