@@ -5,6 +5,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::thread;
+use std::time::Duration;
 
 use crate::analysis::Analyzer;
 use crate::cli::{Cli, Input, Settings, SourceSpec, clean_id};
@@ -12,9 +13,10 @@ use crate::config::{TrackerConfig, default_profile_path, load_profile};
 use crate::control::Control;
 use crate::error::TrackerError;
 use crate::handoff::Handoff;
+use crate::idle::{IDLE_FPS, IdleFace};
 use crate::log;
 use crate::outputs::Outputs;
-use crate::pipeline::{Pipeline, Replay};
+use crate::pipeline::{IdlePlayback, Pipeline, Replay};
 use crate::preview::{self, PreviewFrame};
 use crate::publish::{PublishReport, Publisher};
 use crate::record::JsonlWriter;
@@ -37,6 +39,7 @@ pub fn run(cli: Cli) -> Result<(), TrackerError> {
     match settings.input.clone() {
         Input::Replay(path) => replay(&settings, &config, &control, &path),
         Input::Track(spec) => track(&settings, &config, &control, &spec),
+        Input::Idle { seconds, seed } => idle(&settings, &config, &control, seconds, seed),
     }
 }
 
@@ -100,16 +103,53 @@ fn replay(
             "--jsonl would overwrite the recording being replayed".into(),
         ));
     }
-    let mut outputs = open_outputs(settings, config, control)?;
+    let outputs = open_outputs(settings, config, control)?;
     log::info(&format!("replaying {}", path.display()));
-    let result = Replay {
-        path,
-        looping: settings.looping,
-        fast: settings.fast,
-        source_id: settings.source_id.clone(),
-        control,
-    }
-    .run(&mut outputs);
+    play(outputs, |outputs| {
+        Replay {
+            path,
+            looping: settings.looping,
+            fast: settings.fast,
+            source_id: settings.source_id.clone(),
+            control,
+        }
+        .run(outputs)
+    })
+}
+
+fn idle(
+    settings: &Settings,
+    config: &TrackerConfig,
+    control: &Arc<Control>,
+    seconds: Option<f64>,
+    seed: u64,
+) -> Result<(), TrackerError> {
+    let outputs = open_outputs(settings, config, control)?;
+    log::info(&format!(
+        "generating an idle face at {IDLE_FPS} fps (seed {seed}){}",
+        match seconds {
+            Some(s) => format!(" for {s} s"),
+            None => String::new(),
+        }
+    ));
+    play(outputs, |outputs| {
+        IdlePlayback {
+            face: IdleFace::new(seed, config.rig.clone()),
+            duration: seconds.map(Duration::from_secs_f64),
+            source_id: clean_id(settings.source_id.as_deref().unwrap_or("idle")),
+            control,
+        }
+        .run(outputs)
+    })
+}
+
+/// Runs a source that feeds the outputs itself (a replay, the idle face), then closes the
+/// outputs and prints the summary.
+fn play(
+    mut outputs: Outputs,
+    run: impl FnOnce(&mut Outputs) -> Result<Snapshot, TrackerError>,
+) -> Result<(), TrackerError> {
+    let result = run(&mut outputs);
     let report = outputs.finish();
     let figures = result?;
     summarize(&figures, report?.as_ref(), 0);

@@ -7,6 +7,7 @@ use clap::{Parser, ValueEnum};
 use kamen_protocol::MAX_NAME_LEN;
 
 use crate::error::TrackerError;
+use crate::idle::DEFAULT_SEED;
 use crate::source::CameraMode;
 
 /// Where the relay listens when `--relay` is not given.
@@ -24,6 +25,7 @@ pub const DEFAULT_VMC_PORT: u16 = 39539;
                   Examples:\n  kamen-tracker                      camera 0 to the local relay\n  \
                   kamen-tracker clip.mp4 --no-publish --jsonl out.jsonl\n  \
                   kamen-tracker --replay out.jsonl --loop\n  \
+                  kamen-tracker --idle                  a generated idle face, no camera needed\n  \
                   kamen-tracker 0 --vmc 127.0.0.1 --no-publish"
 )]
 pub struct Cli {
@@ -69,6 +71,19 @@ pub struct Cli {
     /// Publish a recording made with --jsonl at its original pace instead of tracking.
     #[arg(long, value_name = "FILE.jsonl")]
     pub replay: Option<PathBuf>,
+
+    /// Publish a generated idle face (breathing, blinks, glances, the odd smile) instead of
+    /// tracking: keeps avatars alive without a camera.
+    #[arg(long, conflicts_with_all = ["source", "replay", "calibrate", "looping", "fast"])]
+    pub idle: bool,
+
+    /// Stop the idle face after this many seconds [default: run until Ctrl-C].
+    #[arg(long, value_name = "S", requires = "idle", value_parser = parse_seconds)]
+    pub idle_seconds: Option<f64>,
+
+    /// Seed of the idle face: the same seed gives the same motion.
+    #[arg(long, value_name = "N", requires = "idle", default_value_t = DEFAULT_SEED)]
+    pub seed: u64,
 
     /// Start a video or replay again when it ends.
     #[arg(long = "loop")]
@@ -202,12 +217,21 @@ pub struct Settings {
 pub enum Input {
     Track(SourceSpec),
     Replay(PathBuf),
+    /// The generated idle face, for `seconds` (or until stopped).
+    Idle {
+        seconds: Option<f64>,
+        seed: u64,
+    },
 }
 
 impl Settings {
     pub fn from_cli(cli: Cli) -> Result<Settings, TrackerError> {
         let usage = TrackerError::Usage;
         let input = match (&cli.replay, &cli.source) {
+            _ if cli.idle => Input::Idle {
+                seconds: cli.idle_seconds,
+                seed: cli.seed,
+            },
             (Some(path), _) => Input::Replay(path.clone()),
             (None, Some(text)) => Input::Track(SourceSpec::parse(text)),
             (None, None) => Input::Track(SourceSpec::Camera(0)),
@@ -274,6 +298,13 @@ impl Settings {
     /// relay, VMC, an open preview window) and --fast was not given.
     pub fn paced(&self, preview_open: bool) -> bool {
         (self.publish.is_some() || preview_open || self.vmc.is_some()) && !self.fast
+    }
+}
+
+fn parse_seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(seconds) if seconds > 0.0 && seconds < 1e9 => Ok(seconds),
+        _ => Err(format!("{text:?} is not a number of seconds > 0")),
     }
 }
 
@@ -489,6 +520,38 @@ mod tests {
         ] {
             let err = settings(args).unwrap_err();
             assert!(matches!(err, TrackerError::Usage(_)), "{args:?}: {err}");
+        }
+    }
+
+    #[test]
+    fn idle_takes_no_source_and_its_options_need_it() {
+        let s = settings(&["--idle", "--idle-seconds", "2.5", "--seed", "7"]).unwrap();
+        assert_eq!(
+            s.input,
+            Input::Idle {
+                seconds: Some(2.5),
+                seed: 7
+            }
+        );
+        assert_eq!(
+            settings(&["--idle"]).unwrap().input,
+            Input::Idle {
+                seconds: None,
+                seed: DEFAULT_SEED
+            }
+        );
+        for args in [
+            &["--idle", "0"][..],
+            &["--idle", "--replay", "r.jsonl"][..],
+            &["--idle", "--calibrate"][..],
+            &["--idle", "--loop"][..],
+            &["--idle", "--idle-seconds", "0"][..],
+            &["--idle-seconds", "3"][..],
+            &["--seed", "3"][..],
+        ] {
+            let mut argv = vec!["kamen-tracker"];
+            argv.extend_from_slice(args);
+            assert!(Cli::try_parse_from(argv).is_err(), "{args:?}");
         }
     }
 

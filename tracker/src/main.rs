@@ -8,6 +8,7 @@ mod config;
 mod control;
 mod error;
 mod handoff;
+mod idle;
 mod log;
 mod outputs;
 mod pipeline;

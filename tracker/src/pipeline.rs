@@ -1,6 +1,6 @@
 //! The inference stage: takes captured frames, tracks them, and fans the result out to the
 //! outputs and the preview. Also the replay loop, which feeds recorded frames to the same
-//! outputs.
+//! outputs, and the idle loop, which feeds them the generated idle face.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -13,6 +13,7 @@ use crate::config::save_profile;
 use crate::control::Control;
 use crate::error::TrackerError;
 use crate::handoff::Handoff;
+use crate::idle::{IDLE_FPS, IdleFace};
 use crate::log;
 use crate::outputs::Outputs;
 use crate::preview::PreviewFrame;
@@ -198,5 +199,75 @@ impl Replay<'_> {
             };
             pass_offset += last_rel + interval;
         }
+    }
+}
+
+/// Publishes the generated idle face in real time, [`IDLE_FPS`] frames a second, until stopped
+/// or `duration` is over. Frames the machine was too busy to send on time are skipped (as a live
+/// camera's would be): the motion keeps to the clock and `seq` still counts up by one.
+pub struct IdlePlayback<'a> {
+    pub face: IdleFace,
+    pub duration: Option<Duration>,
+    pub source_id: String,
+    pub control: &'a Control,
+}
+
+impl IdlePlayback<'_> {
+    /// The face at `t` from the start, and how long it took to make.
+    fn generate(&mut self, t: Duration) -> (kamen_rig::FaceParams, Duration) {
+        let started = Instant::now();
+        let params = self.face.at(t.as_secs_f64());
+        (params, started.elapsed())
+    }
+
+    pub fn run(mut self, outputs: &mut Outputs) -> Result<Snapshot, TrackerError> {
+        let fps = u64::from(IDLE_FPS);
+        let frame_time = |index: u64| Duration::from_nanos(index * 1_000_000_000 / fps);
+        let frame_at =
+            |elapsed: Duration| (elapsed.as_nanos() * u128::from(fps) / 1_000_000_000) as u64;
+        let duration = self.duration;
+        let over = |index: u64| duration.is_some_and(|d| frame_time(index) >= d);
+        let mut meter = Meter::default();
+        let mut progress = Progress::new(PROGRESS_EVERY);
+        let relay = outputs.relay_status();
+        let stop = self.control.stop_flag();
+        // Each frame is generated ahead and sent at its time.
+        let mut index = 0u64;
+        let mut seq = 0u64;
+        let mut next = self.generate(frame_time(index));
+        let start = Instant::now();
+        while !over(index) {
+            sleep_until(start + frame_time(index), &stop);
+            if self.control.stopped() {
+                break;
+            }
+            let due = frame_at(start.elapsed());
+            if due > index {
+                index = due;
+                if over(index) {
+                    break;
+                }
+                next = self.generate(frame_time(index));
+            }
+            let (params, generated) = next;
+            let t_us = now_us();
+            let record = RecordedFrame {
+                frame: index,
+                t_us,
+                face: true,
+                landmarks: None,
+                params: params.to_frame(seq, t_us, &self.source_id),
+            };
+            outputs.emit(&record)?;
+            seq += 1;
+            let now = Instant::now();
+            meter.record(now, true, generated);
+            if progress.due(now) {
+                log::info(&progress_line(&meter.snapshot(), &relay));
+            }
+            index += 1;
+            next = self.generate(frame_time(index));
+        }
+        Ok(meter.snapshot())
     }
 }

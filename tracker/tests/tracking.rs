@@ -2,7 +2,6 @@
 
 mod common;
 
-use std::net::UdpSocket;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -169,11 +168,7 @@ fn message_parts(packet: &OscPacket) -> Vec<(String, Vec<OscType>)> {
 
 #[test]
 fn vmc_receivers_get_bones_then_blend_values_then_apply() {
-    let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
-    socket
-        .set_read_timeout(Some(Duration::from_millis(500)))
-        .unwrap();
-    let port = socket.local_addr().unwrap().port();
+    let (socket, port) = udp_receiver();
     let clip = clip();
     succeeds(
         tracker()

@@ -67,6 +67,17 @@ pub(crate) fn blink_from_ratio(ratio: f32, half: f32, closed: f32) -> f32 {
     blink.clamp(0.0, 1.0)
 }
 
+/// The inverse of [`blink_from_ratio`]: the opening (relative to open) that reads as `blink`.
+pub(crate) fn ratio_for_blink(blink: f32, half: f32, closed: f32) -> f32 {
+    let closed = closed.min(half - 0.05);
+    let blink = blink.clamp(0.0, 1.0);
+    if blink <= 0.5 {
+        1.0 - 2.0 * blink * (1.0 - half)
+    } else {
+        half - (2.0 * blink - 1.0) * (half - closed)
+    }
+}
+
 fn smoothstep(edge0: f32, edge1: f32, x: f32) -> f32 {
     let t = ((x - edge0) / (edge1 - edge0)).clamp(0.0, 1.0);
     t * t * (3.0 - 2.0 * t)
@@ -117,6 +128,10 @@ mod tests {
         assert_eq!(blink_from_ratio(1.0, 0.6, 0.3), 0.0);
         assert!((blink_from_ratio(0.6, 0.6, 0.3) - 0.5).abs() < 1e-6);
         assert_eq!(blink_from_ratio(0.3, 0.6, 0.3), 1.0);
+        for blink in [0.0, 0.2, 0.5, 0.8, 1.0] {
+            let ratio = ratio_for_blink(blink, 0.57, 0.3);
+            assert!((blink_from_ratio(ratio, 0.57, 0.3) - blink).abs() < 1e-6);
+        }
         let config = EyeConfig {
             half_closed: 0.58,
             ..EyeConfig::default()

@@ -6,15 +6,18 @@
 //! the 3-D model (`[x·w, y·h, z]`, `z` normalized) onto their pixel positions, focal length = image
 //! width, principal point the image centre; `cv2.Rodrigues`, `cv2.RQDecomp3x3`, and the first two
 //! angles multiplied by 360 as the recipe does (RQDecomp3x3 already returns degrees, so the
-//! recipe's "degrees" are ≈ 0.6 × the real head pitch and yaw in degrees, with the opposite sign;
+//! recipe's "degrees" are not the head's: `nod` ≈ −0.6 × the wire's pitch in degrees and `turn` ≈
+//! 0.5 × its yaw, plus a constant offset of a frontal face — see the tests of [`from_params`];
 //! the thesis animator's multipliers were tuned on exactly these numbers). Unlike the recipe,
 //! pixel positions are not truncated to whole pixels.
 
-use kamen_protocol::{Legacy, MAX_LEGACY_RATIO};
+use kamen_protocol::{Eyes, Head, Legacy, MAX_LEGACY_RATIO, Mouth};
 
+use crate::config::RigConfig;
 use crate::geometry::Point;
 use crate::landmarks::{self, CHIN, FOREHEAD, LEFT_EYE, RIGHT_EYE, THESIS_PNP};
 use crate::pnp::{Intrinsics, rq_decomp3x3_angles, solve_pnp};
+use crate::synthetic;
 
 /// The recipe's factor on RQDecomp3x3's angles.
 pub const RECIPE_ANGLE_FACTOR: f64 = 360.0;
@@ -55,6 +58,27 @@ pub fn compute(landmarks: &[[f32; 3]], width: u32, height: u32) -> Legacy {
     }
 }
 
+/// Image size of the camera a generated face is measured in: a 4:3 webcam, as the thesis's (the
+/// aspect matters: the ratios mix `x / width` with `y / height`).
+pub const GENERATED_FACE_IMAGE: (u32, u32) = (640, 480);
+
+/// The thesis's values for a face given by parameters (a generated face, not a tracked one):
+/// [`compute`] on the reference face posed and shaped by `head`, `eyes` and `mouth` (see
+/// [`synthetic::face`] for how, and its approximations), centred in a
+/// [`GENERATED_FACE_IMAGE`] camera at the neutral distance. So the values are those the thesis's
+/// tracker would have computed on that face: `gap` the reference's closed lips plus the opening,
+/// `rot`, `nod` and `turn` the recipe's numbers for the pose (not radians or degrees of it),
+/// `blink*` above the thesis's [`Legacy::BLINK_THRESHOLD`] when open and below it when closed,
+/// the eye ratios around their neutral values, moving with the gaze. Unsmoothed.
+pub fn from_params(head: &Head, eyes: &Eyes, mouth: &Mouth, config: &RigConfig) -> Legacy {
+    let (width, height) = GENERATED_FACE_IMAGE;
+    compute(
+        &synthetic::face(head, eyes, mouth, config, width, height),
+        width,
+        height,
+    )
+}
+
 /// `(nod, turn)`: the recipe's first two Euler angles (see the module docs); 0 if PnP fails.
 fn pnp_angles(landmarks: &[[f32; 3]], width: u32, height: u32) -> (f64, f64) {
     let (w, h) = (width as f64, height as f64);
@@ -81,5 +105,69 @@ fn pnp_angles(landmarks: &[[f32; 3]], width: u32, height: u32) -> (f64, f64) {
             (x * RECIPE_ANGLE_FACTOR, y * RECIPE_ANGLE_FACTOR)
         }
         None => (0.0, 0.0),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::tests::shaped;
+
+    fn legacy(head: Head, blink: f32, gaze: [f32; 2], open: f32) -> Legacy {
+        let (eyes, mouth) = shaped(blink, gaze, open);
+        from_params(&head, &eyes, &mouth, &RigConfig::default())
+    }
+
+    fn turned(yaw: f32, pitch: f32, roll: f32) -> Legacy {
+        let head = Head {
+            yaw,
+            pitch,
+            roll,
+            ..Head::default()
+        };
+        legacy(head, 0.0, [0.0; 2], 0.0)
+    }
+
+    #[test]
+    fn generated_faces_read_as_the_thesis_expects() {
+        let rest = legacy(Head::default(), 0.0, [0.0; 2], 0.0);
+        let closed = legacy(Head::default(), 1.0, [0.0; 2], 0.0);
+        for (open, shut) in [
+            (rest.blink_l, closed.blink_l),
+            (rest.blink_r, closed.blink_r),
+        ] {
+            let threshold = Legacy::BLINK_THRESHOLD;
+            assert!(open > threshold && shut < threshold, "{rest:?} {closed:?}");
+        }
+        // A frontal face: the eye ratios near the middle, and symmetric.
+        for ratio in [rest.eye_l_h, rest.eye_r_h, rest.eye_l_v, rest.eye_r_v] {
+            assert!((0.3..0.7).contains(&ratio), "{rest:?}");
+        }
+        assert!((rest.eye_l_h - rest.eye_r_h).abs() < 0.05, "{rest:?}");
+        assert!(rest.gap < 0.01 && rest.rot.abs() < 0.01, "{rest:?}");
+
+        let apart = legacy(Head::default(), 0.0, [0.0; 2], 1.0);
+        assert!(apart.gap > rest.gap + 0.03, "{apart:?}");
+
+        // Looking to the subject's left (image right): each iris nears the corner its ratio is
+        // measured from (the left eye's outer one, the right eye's inner one).
+        let left = legacy(Head::default(), 0.0, [0.5, 0.0], 0.0);
+        assert!(left.eye_l_h < rest.eye_l_h - 0.03, "{left:?}");
+        assert!(left.eye_r_h < rest.eye_r_h - 0.03, "{left:?}");
+        let up = legacy(Head::default(), 0.0, [0.0, 0.5], 0.0);
+        assert!(up.eye_l_v > rest.eye_l_v + 0.03, "{up:?}");
+        assert!(up.eye_r_v > rest.eye_r_v + 0.03, "{up:?}");
+
+        // Roll towards the right shoulder: the forehead goes to the image's left of the chin.
+        let roll = turned(0.0, 0.0, 0.1);
+        assert!(roll.rot < rest.rot - 0.01, "{roll:?}");
+        // The recipe's angles: about 0.6 of the pitch's degrees with the opposite sign, about 0.5
+        // of the yaw's with the same sign.
+        for angle in [-0.15f32, 0.1] {
+            let nod = (turned(0.0, angle, 0.0).nod - rest.nod) / angle.to_degrees();
+            let turn = (turned(angle, 0.0, 0.0).turn - rest.turn) / angle.to_degrees();
+            assert!((-0.7..-0.5).contains(&nod), "nod {nod} per degree of pitch");
+            assert!((0.4..0.65).contains(&turn), "turn {turn} per degree of yaw");
+        }
     }
 }

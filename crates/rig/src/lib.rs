@@ -9,7 +9,7 @@
 //!    offsets, lip gap, mouth width and corners, brow heights;
 //! 3. maps the measurements to the wire format's values against the user's neutral face and
 //!    adaptive eye levels, smooths each with a One-Euro filter ([`filter`]) and adds the ARKit
-//!    blendshapes and the thesis's ten values ([`legacy`]).
+//!    blendshapes ([`shapes`]) and the thesis's ten values ([`legacy`]).
 //!
 //! Axes and signs are the wire format's (see `kamen_protocol`): +X the subject's left, +Y up, +Z
 //! towards the camera; `yaw` > 0 face turned to its left, `pitch` > 0 tilted down, `roll` > 0
@@ -33,8 +33,11 @@ pub mod pnp;
 mod profile;
 pub mod reference;
 mod rig;
+pub mod shapes;
+pub mod synthetic;
 
 pub use config::{BrowConfig, EyeConfig, MouthConfig, RigConfig, Smoothing};
 pub use filter::{OneEuro, OneEuroParams};
 pub use profile::{Calibrator, DEFAULT_DISTANCE, PROFILE_VERSION, Profile};
 pub use rig::{FaceParams, Rig};
+pub use shapes::{ShapeInputs, arkit_shapes};

@@ -15,6 +15,7 @@ use crate::legacy;
 use crate::mouth::visemes;
 use crate::profile::{Profile, fit};
 use crate::reference::to_point;
+use crate::shapes::{ShapeInputs, arkit_shapes, brow_up};
 
 /// One frame's face parameters: the wire format's groups, always within its ranges.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -339,51 +340,18 @@ impl Rig {
         )
         .map(|v| v.clamp(-1.0, 1.0) as f32);
         let brows = Brows {
-            up_l: 0.5 * (li + lo),
-            up_r: 0.5 * (ri + ro),
+            up_l: brow_up([li, lo]),
+            up_r: brow_up([ri, ro]),
         };
 
-        let narrow = (-width_signed).max(0.0);
-        let rounded = (open * 3.0).min(1.0);
-        let unit = |v: f32| v.clamp(0.0, 1.0);
-        let shapes: BTreeMap<String, f32> = [
-            ("eyeBlinkLeft", eyes.blink_l),
-            ("eyeBlinkRight", eyes.blink_r),
-            ("eyeWideLeft", wide_l * (1.0 - eyes.blink_l)),
-            ("eyeWideRight", wide_r * (1.0 - eyes.blink_r)),
-            // In = towards the nose: the left eye looks to −x, the right eye to +x.
-            ("eyeLookInLeft", unit(-glx)),
-            ("eyeLookOutLeft", unit(glx)),
-            ("eyeLookInRight", unit(grx)),
-            ("eyeLookOutRight", unit(-grx)),
-            ("eyeLookUpLeft", unit(gly)),
-            ("eyeLookDownLeft", unit(-gly)),
-            ("eyeLookUpRight", unit(gry)),
-            ("eyeLookDownRight", unit(-gry)),
-            ("jawOpen", open),
-            ("mouthSmileLeft", mouth.smile_l),
-            ("mouthSmileRight", mouth.smile_r),
-            ("mouthFrownLeft", unit(frown_l)),
-            ("mouthFrownRight", unit(frown_r)),
-            ("mouthFunnel", narrow * rounded),
-            ("mouthPucker", narrow * (1.0 - rounded)),
-            (
-                "mouthStretchLeft",
-                unit(width_signed) * (1.0 - mouth.smile_l),
-            ),
-            (
-                "mouthStretchRight",
-                unit(width_signed) * (1.0 - mouth.smile_r),
-            ),
-            ("browInnerUp", unit(0.5 * (li + ri))),
-            ("browDownLeft", unit(-brows.up_l)),
-            ("browDownRight", unit(-brows.up_r)),
-            ("browOuterUpLeft", unit(lo)),
-            ("browOuterUpRight", unit(ro)),
-        ]
-        .into_iter()
-        .map(|(name, value)| (name.to_string(), value))
-        .collect();
+        let shapes = arkit_shapes(&ShapeInputs {
+            eyes,
+            mouth,
+            width: width_signed,
+            frown: [frown_l, frown_r],
+            eye_wide: [wide_l, wide_r],
+            brows: [[li, lo], [ri, ro]],
+        });
 
         let raw = legacy::compute(points, width, height);
         let smoothed = run(
