@@ -461,10 +461,10 @@ impl App {
     }
 
     fn receive(&mut self) {
-        let now_us = dom::epoch_us();
         for connection in &self.connections {
-            let messages: Vec<String> = connection.link.borrow_mut().inbox.drain(..).collect();
-            for text in messages {
+            let messages: Vec<(String, u64)> =
+                connection.link.borrow_mut().inbox.drain(..).collect();
+            for (text, now_us) in messages {
                 match parse_incoming(&text) {
                     Ok(Incoming::Frame(frame)) => {
                         self.stats.messages += 1;

@@ -16,7 +16,8 @@ const MAX_RETRY_MS: f64 = 8_000.0;
 /// What the render loop reads from a connection.
 #[derive(Default)]
 pub struct Link {
-    pub inbox: VecDeque<String>,
+    /// Received texts with their arrival time (µs since the epoch), drained once per frame.
+    pub inbox: VecDeque<(String, u64)>,
     pub connected: bool,
     /// From the relay's control messages: whether the channel has a publisher.
     pub publisher: Option<bool>,
@@ -102,7 +103,7 @@ fn connect(link: &Rc<RefCell<Link>>, url: String) {
                 if l.inbox.len() >= 1024 {
                     l.inbox.pop_front();
                 }
-                l.inbox.push_back(text);
+                l.inbox.push_back((text, dom::epoch_us()));
             }
         })
     };

@@ -24,16 +24,16 @@ export const AVATAR_DIRS = [
 ];
 export const TOKEN = 'kamen-browser-test';
 
-/** The kamen-relay binary: $CARGO_TARGET_DIR/release, else the workspace's target/release. */
-export function relayBinary() {
+/** A release binary of the workspace: $CARGO_TARGET_DIR/release, else target/release. */
+export function binary(name) {
   const dirs = [];
   if (process.env.CARGO_TARGET_DIR) dirs.push(path.resolve(ROOT, process.env.CARGO_TARGET_DIR));
   dirs.push(path.join(ROOT, 'target'));
   for (const dir of dirs) {
-    const bin = path.join(dir, 'release', 'kamen-relay');
+    const bin = path.join(dir, 'release', name);
     if (existsSync(bin)) return bin;
   }
-  throw new Error(`kamen-relay not found in ${dirs.join(', ')}: run cargo build --release -p kamen-relay`);
+  throw new Error(`${name} not found in ${dirs.join(', ')}: run cargo build --release -p ${name}`);
 }
 
 export function checkBuilt() {
@@ -62,7 +62,7 @@ export async function startRelay({ port, configsDir }) {
   const args = ['--port', String(port), '--token', TOKEN,
     '--web-root', path.join(ROOT, 'animator-web/dist'), '--configs', configsDir];
   for (const dir of AVATAR_DIRS) args.push('--avatars', dir);
-  const child = spawn(relayBinary(), args, { stdio: ['ignore', 'pipe', 'pipe'] });
+  const child = spawn(binary('kamen-relay'), args, { stdio: ['ignore', 'pipe', 'pipe'] });
   let log = '';
   child.stdout.on('data', (d) => { log += d; });
   child.stderr.on('data', (d) => { log += d; });

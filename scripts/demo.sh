@@ -1,0 +1,100 @@
+#!/usr/bin/env bash
+# The README's first command: sets the machine up, builds kamen in release mode, starts the relay
+# (serving the animator and the default avatar) and the tracker, and prints the URL to open.
+# Ctrl-C stops everything.
+#
+#   scripts/demo.sh              track camera 0
+#   scripts/demo.sh VIDEO        track a video file instead (looped), like the thesis's [mode]
+#   scripts/demo.sh --lan [...]  also let phones and other computers on the LAN open the page
+#
+# Without a camera (and without VIDEO) the relay plays kamen's generated idle animation, so the
+# page is alive anyway. KAMEN_PORT (default 8765) picks the port.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/env.sh
+
+bind=127.0.0.1
+if [[ "${1:-}" == "--lan" ]]; then
+    bind=0.0.0.0
+    shift
+fi
+video=${1:-}
+if [[ -n "$video" && ! -f "$video" ]]; then
+    echo "demo: $video: no such file (give a video file, or nothing for camera 0)" >&2
+    exit 1
+fi
+port=${KAMEN_PORT:-8765}
+
+scripts/setup.sh
+echo "[demo] building kamen (release)"
+cargo build --release --quiet -p kamen-relay -p kamen-tracker
+scripts/build-web.sh
+bin=${CARGO_TARGET_DIR:-target}/release
+
+# One token, known to both programs, so nobody else on the network can publish.
+KAMEN_TOKEN=$(od -An -N16 -tx1 /dev/urandom | tr -d ' \n')
+export KAMEN_TOKEN
+
+children=()
+stop() {
+    trap - INT TERM EXIT
+    # SIGINT lets the tracker close its websocket properly; the relay closes everyone on SIGTERM.
+    [[ -n "${tracker_pid:-}" ]] && kill -INT "$tracker_pid" 2>/dev/null
+    [[ -n "${relay_pid:-}" ]] && kill -TERM "$relay_pid" 2>/dev/null
+    wait "${children[@]}" 2>/dev/null || true
+    echo "[demo] stopped"
+}
+trap stop INT TERM EXIT
+
+"$bin/kamen-relay" --bind "$bind" --port "$port" &
+relay_pid=$!
+children+=("$relay_pid")
+for _ in $(seq 100); do
+    (exec 3<>"/dev/tcp/127.0.0.1/$port") 2>/dev/null && break
+    kill -0 "$relay_pid" 2>/dev/null || exit 1 # the relay said why
+    sleep 0.1
+done
+
+start_tracker() {
+    "$bin/kamen-tracker" "$@" --relay "ws://127.0.0.1:$port" &
+    tracker_pid=$!
+    children+=("$tracker_pid")
+}
+start_idle() {
+    echo "[demo] playing kamen's generated idle animation instead"
+    start_tracker --idle
+}
+
+if [[ -n "$video" ]]; then
+    start_tracker "$video" --loop
+elif compgen -G "/dev/video*" >/dev/null; then
+    start_tracker 0
+else
+    echo "[demo] no camera found (no /dev/video* device)"
+    start_idle
+fi
+
+echo
+echo "[demo] open http://127.0.0.1:$port/ in a browser (Ctrl-C here stops kamen)"
+echo "[demo] OBS browser source: http://127.0.0.1:$port/?background=transparent&gui=0"
+echo
+
+# Runs until Ctrl-C, or until the tracker ends (q in its preview). If the camera cannot be used
+# after all, the idle animation keeps the page alive.
+idle=0
+[[ -z "$video" ]] && ! compgen -G "/dev/video*" >/dev/null && idle=1
+while true; do
+    status=0
+    wait -n "$relay_pid" "$tracker_pid" || status=$?
+    if ! kill -0 "$relay_pid" 2>/dev/null; then
+        echo "[demo] the relay stopped (status $status)" >&2
+        exit 1
+    fi
+    if ((status != 0 && !idle)) && [[ -z "$video" ]]; then
+        echo "[demo] the camera could not be used"
+        idle=1
+        start_idle
+        continue
+    fi
+    exit "$status"
+done
