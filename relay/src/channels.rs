@@ -1,0 +1,339 @@
+//! Channels: one publisher, many subscribers, the latest frame for late joiners.
+//!
+//! Each channel has one `tokio::sync::broadcast` ring of `queue` messages shared by all its
+//! subscribers: a message is stored once however many subscribers there are, and a subscriber that
+//! falls more than `queue` messages behind loses the oldest ones (it is told how many, and the
+//! relay counts them) — so a slow subscriber never makes memory grow. Control messages travel in
+//! the same ring, in order with the frames.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use axum::extract::ws::Utf8Bytes;
+use kamen_protocol::{Control, MAX_NAME_LEN};
+use tokio::sync::broadcast;
+use tokio_util::sync::CancellationToken;
+
+use crate::metrics::Metrics;
+
+/// A message on its way to subscribers.
+#[derive(Debug, Clone)]
+pub struct Relayed {
+    pub text: Utf8Bytes,
+    /// Control messages are never coalesced away (frames are, for a subscriber that lagged).
+    pub control: Option<PublisherPresence>,
+}
+
+/// What a control message says about the channel's publisher.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PublisherPresence {
+    Gone,
+    Back,
+}
+
+/// Whether a channel name is acceptable: 1 to [`MAX_NAME_LEN`] of `A-Z a-z 0-9 _ - .`.
+pub fn valid_channel_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= MAX_NAME_LEN
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'))
+}
+
+pub struct Channels {
+    map: Mutex<HashMap<String, Arc<Channel>>>,
+    queue: usize,
+    metrics: Arc<Metrics>,
+}
+
+pub struct Channel {
+    name: String,
+    tx: broadcast::Sender<Relayed>,
+    state: Mutex<ChannelState>,
+}
+
+#[derive(Default)]
+struct ChannelState {
+    latest: Option<Utf8Bytes>,
+    publisher: Option<PublisherSlot>,
+    subscribers: usize,
+    next_publisher_id: u64,
+}
+
+struct PublisherSlot {
+    id: u64,
+    replaceable: bool,
+    evicted: CancellationToken,
+}
+
+/// A channel already has a publisher that may not be replaced.
+#[derive(Debug)]
+pub struct Busy;
+
+/// The right to publish on a channel; dropping it frees the channel and tells subscribers.
+pub struct Publisher {
+    channels: Arc<Channels>,
+    channel: Arc<Channel>,
+    id: u64,
+    /// Cancelled when another publisher took the channel over.
+    pub evicted: CancellationToken,
+}
+
+/// A subscription; dropping it unsubscribes.
+pub struct Subscriber {
+    channels: Arc<Channels>,
+    pub channel: Arc<Channel>,
+    pub rx: broadcast::Receiver<Relayed>,
+    /// The channel's latest frame at the moment of subscribing (before anything in `rx`).
+    pub latest: Option<Utf8Bytes>,
+    /// Whether the channel had a publisher at that moment.
+    pub publisher: bool,
+}
+
+impl Channels {
+    pub fn new(queue: usize, metrics: Arc<Metrics>) -> Arc<Self> {
+        Arc::new(Channels {
+            map: Mutex::default(),
+            queue,
+            metrics,
+        })
+    }
+
+    /// Runs `f` on the channel `name` (created if needed) with its state locked. The map stays
+    /// locked too, so a channel cannot be forgotten between being found and being joined.
+    fn with_channel<R>(
+        &self,
+        name: &str,
+        f: impl FnOnce(&Arc<Channel>, &mut ChannelState) -> R,
+    ) -> (Arc<Channel>, R) {
+        let mut map = self.map.lock().expect("channels lock");
+        let channel = map
+            .entry(name.to_owned())
+            .or_insert_with(|| {
+                Arc::new(Channel {
+                    name: name.to_owned(),
+                    tx: broadcast::channel(self.queue).0,
+                    state: Mutex::default(),
+                })
+            })
+            .clone();
+        let mut state = channel.state.lock().expect("channel lock");
+        let result = f(&channel, &mut state);
+        self.metrics
+            .set_channel(&channel.name, state.publisher.is_some(), state.subscribers);
+        drop(state);
+        drop(map);
+        (channel, result)
+    }
+
+    /// Takes the publisher slot of `name`. An existing publisher is replaced when it connected
+    /// as replaceable or `force` (the server's `--allow-takeover`) is set; otherwise [`Busy`].
+    pub fn publish(
+        self: &Arc<Self>,
+        name: &str,
+        replaceable: bool,
+        force: bool,
+    ) -> Result<Publisher, Busy> {
+        let (channel, claimed) = self.with_channel(name, |channel, state| {
+            if let Some(current) = &state.publisher {
+                if !(current.replaceable || force) {
+                    return Err(Busy);
+                }
+                current.evicted.cancel();
+            }
+            state.next_publisher_id += 1;
+            let id = state.next_publisher_id;
+            let evicted = CancellationToken::new();
+            state.publisher = Some(PublisherSlot {
+                id,
+                replaceable,
+                evicted: evicted.clone(),
+            });
+            channel.send_control(
+                Control::PublisherBack {
+                    channel: channel.name.clone(),
+                },
+                PublisherPresence::Back,
+            );
+            Ok((id, evicted))
+        });
+        let (id, evicted) = claimed?;
+        Ok(Publisher {
+            channels: self.clone(),
+            channel,
+            id,
+            evicted,
+        })
+    }
+
+    pub fn subscribe(self: &Arc<Self>, name: &str) -> Subscriber {
+        // Subscribing under the lock that `Publisher::send` holds makes `latest` and `rx`
+        // consistent: no frame is missed or seen twice.
+        let (channel, (rx, latest, publisher)) = self.with_channel(name, |channel, state| {
+            state.subscribers += 1;
+            (
+                channel.tx.subscribe(),
+                state.latest.clone(),
+                state.publisher.is_some(),
+            )
+        });
+        Subscriber {
+            channels: self.clone(),
+            channel,
+            rx,
+            latest,
+            publisher,
+        }
+    }
+
+    /// Forgets a channel with neither publisher nor subscribers.
+    fn remove_if_unused(&self, channel: &Arc<Channel>) {
+        let mut map = self.map.lock().expect("channels lock");
+        let state = channel.state.lock().expect("channel lock");
+        if state.publisher.is_none()
+            && state.subscribers == 0
+            && map
+                .get(&channel.name)
+                .is_some_and(|c| Arc::ptr_eq(c, channel))
+        {
+            map.remove(&channel.name);
+            self.metrics.remove_channel(&channel.name);
+        }
+    }
+
+    /// Name, publisher present, subscriber count of every channel, sorted by name.
+    pub fn snapshot(&self) -> Vec<(String, bool, usize)> {
+        let map = self.map.lock().expect("channels lock");
+        let mut all: Vec<_> = map
+            .values()
+            .map(|c| {
+                let state = c.state.lock().expect("channel lock");
+                (c.name.clone(), state.publisher.is_some(), state.subscribers)
+            })
+            .collect();
+        all.sort();
+        all
+    }
+}
+
+impl Channel {
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    pub fn has_publisher(&self) -> bool {
+        self.state.lock().expect("channel lock").publisher.is_some()
+    }
+
+    fn send_control(&self, control: Control, presence: PublisherPresence) {
+        // An error only means there is no subscriber right now.
+        let _ = self.tx.send(Relayed {
+            text: control.to_json().into(),
+            control: Some(presence),
+        });
+    }
+}
+
+impl Publisher {
+    pub fn channel_name(&self) -> &str {
+        &self.channel.name
+    }
+
+    /// Stores `text` as the latest frame and hands it to every subscriber.
+    pub fn send(&self, text: Utf8Bytes) {
+        let mut state = self.channel.state.lock().expect("channel lock");
+        state.latest = Some(text.clone());
+        let _ = self.channel.tx.send(Relayed {
+            text,
+            control: None,
+        });
+    }
+}
+
+impl Drop for Publisher {
+    fn drop(&mut self) {
+        let mut state = self.channel.state.lock().expect("channel lock");
+        // After a takeover the slot belongs to the new publisher.
+        if state.publisher.as_ref().is_some_and(|p| p.id == self.id) {
+            state.publisher = None;
+            self.channel.send_control(
+                Control::PublisherGone {
+                    channel: self.channel.name.clone(),
+                },
+                PublisherPresence::Gone,
+            );
+            self.channels
+                .metrics
+                .set_channel(&self.channel.name, false, state.subscribers);
+        }
+        drop(state);
+        self.channels.remove_if_unused(&self.channel);
+    }
+}
+
+impl Drop for Subscriber {
+    fn drop(&mut self) {
+        let mut state = self.channel.state.lock().expect("channel lock");
+        state.subscribers -= 1;
+        self.channels.metrics.set_channel(
+            &self.channel.name,
+            state.publisher.is_some(),
+            state.subscribers,
+        );
+        drop(state);
+        self.channels.remove_if_unused(&self.channel);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn channels() -> Arc<Channels> {
+        Channels::new(4, Arc::new(Metrics::default()))
+    }
+
+    #[test]
+    fn names_are_short_and_safe() {
+        assert!(valid_channel_name("default"));
+        assert!(valid_channel_name("cam-2.left_eye"));
+        assert!(valid_channel_name(&"a".repeat(MAX_NAME_LEN)));
+        for bad in ["", "a b", "../x", "é", "a/b", &"a".repeat(MAX_NAME_LEN + 1)] {
+            assert!(!valid_channel_name(bad), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn one_publisher_unless_replaceable_or_forced() {
+        let ch = channels();
+        let first = ch.publish("c", false, false).unwrap();
+        assert!(ch.publish("c", true, false).is_err());
+        let second = ch.publish("c", true, true).unwrap();
+        assert!(first.evicted.is_cancelled());
+        // The evicted publisher leaving does not free the new one's slot.
+        drop(first);
+        assert!(second.channel.has_publisher());
+        let third = ch.publish("c", false, false).unwrap();
+        assert!(second.evicted.is_cancelled());
+        drop((second, third));
+        assert!(ch.snapshot().is_empty(), "unused channels are forgotten");
+    }
+
+    #[test]
+    fn late_subscriber_gets_the_latest_frame_then_the_stream() {
+        let ch = channels();
+        let publisher = ch.publish("c", false, false).unwrap();
+        publisher.send("1".into());
+        publisher.send("2".into());
+        let mut sub = ch.subscribe("c");
+        assert_eq!(sub.latest.as_ref().map(|t| t.as_str()), Some("2"));
+        assert!(sub.publisher);
+        publisher.send("3".into());
+        drop(publisher);
+        assert_eq!(sub.rx.try_recv().unwrap().text.as_str(), "3");
+        let gone = sub.rx.try_recv().unwrap();
+        assert_eq!(gone.control, Some(PublisherPresence::Gone));
+        assert!(gone.text.as_str().contains("publisher_gone"));
+        assert_eq!(ch.snapshot(), [("c".to_owned(), false, 1)]);
+    }
+}

@@ -1,0 +1,281 @@
+//! Command line and the settings the server runs with.
+
+use std::net::IpAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use clap::Parser;
+
+use crate::origin::{Origin, parse_origin};
+
+/// The repository root (this crate's parent), for the demo's default paths.
+fn repo_root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("the relay crate is inside the repository")
+}
+
+#[derive(Debug, Clone, Parser)]
+#[command(
+    name = "kamen-relay",
+    version,
+    about = "Relays one tracker's face frames to many animators, and serves the animator page.",
+    after_help = "Endpoints: GET / (animator), /api/avatars, /avatars/*, /configs/*, /healthz, \
+                  /metrics, /ws/pub/{channel} (token), /ws/sub/{channel}."
+)]
+pub struct Args {
+    /// Address to listen on; 0.0.0.0 or :: to accept devices on the LAN.
+    #[arg(long, default_value = "127.0.0.1")]
+    pub bind: IpAddr,
+    /// TCP port (0 picks a free one).
+    #[arg(long, default_value_t = 8765)]
+    pub port: u16,
+    /// The animator's files [default: <repo>/animator-web/dist].
+    #[arg(long, value_name = "DIR")]
+    pub web_root: Option<PathBuf>,
+    /// Directory of .glb/.gltf/.vrm avatars, served under /avatars/ (repeatable)
+    /// [default: <repo>/assets/avatars].
+    #[arg(long = "avatars", value_name = "DIR")]
+    pub avatars: Vec<PathBuf>,
+    /// Directory of avatar configs, served under /configs/ [default: <repo>/configs].
+    #[arg(long, value_name = "DIR")]
+    pub configs: Option<PathBuf>,
+    /// Token publishers must present [default: a random one, printed at start].
+    #[arg(long, env = "KAMEN_TOKEN", hide_env_values = true, value_name = "T")]
+    pub token: Option<String>,
+    /// Read the publish token from this file (first line); wins over --token and KAMEN_TOKEN.
+    #[arg(long, value_name = "FILE")]
+    pub token_file: Option<PathBuf>,
+    /// Token subscribers from other machines must present (loopback needs none).
+    #[arg(
+        long,
+        env = "KAMEN_SUBSCRIBER_TOKEN",
+        hide_env_values = true,
+        value_name = "T"
+    )]
+    pub subscriber_token: Option<String>,
+    /// Extra browser origin allowed to open websockets, e.g. http://studio.local:8080 (repeatable).
+    #[arg(long = "allow-origin", value_name = "ORIGIN")]
+    pub allow_origins: Vec<String>,
+    /// PEM certificate chain: serve https:// and wss:// (with --tls-key).
+    #[arg(long, value_name = "FILE", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key for --tls-cert.
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// Also accept the thesis's websocket on `/`: every message from anyone to everyone, unchecked.
+    #[arg(long)]
+    pub legacy: bool,
+    /// Let a new publisher (with the token) replace a channel's current one on every channel; without
+    /// it only a publisher that connected with `?takeover=1` can be replaced.
+    #[arg(long)]
+    pub allow_takeover: bool,
+    /// Most simultaneous TCP connections.
+    #[arg(long, default_value_t = 4096, value_name = "N")]
+    pub max_connections: usize,
+    /// Most simultaneous connections from one non-loopback address.
+    #[arg(long, default_value_t = 64, value_name = "N")]
+    pub max_connections_per_ip: usize,
+    /// Frames a subscriber may fall behind before older ones are dropped (latest wins).
+    #[arg(long, default_value_t = 16, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=1024))]
+    pub subscriber_queue: u32,
+    /// Most messages per second one publisher may send; the excess is dropped (burst: a quarter second).
+    #[arg(long, default_value_t = 240, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    pub max_publish_rate: u32,
+    /// Time allowed for the TLS handshake and each HTTP request's headers.
+    #[arg(long, default_value = "10s", value_parser = humantime::parse_duration, value_name = "DURATION")]
+    pub handshake_timeout: Duration,
+    /// Interval of websocket pings.
+    #[arg(long, default_value = "15s", value_parser = humantime::parse_duration, value_name = "DURATION")]
+    pub ping_interval: Duration,
+    /// A websocket from which nothing (not even a pong) arrives for this long is closed.
+    #[arg(long, default_value = "45s", value_parser = humantime::parse_duration, value_name = "DURATION")]
+    pub idle_timeout: Duration,
+    /// A subscriber that accepts no data for this long (its socket stays full) is closed.
+    #[arg(long, default_value = "5s", value_parser = humantime::parse_duration, value_name = "DURATION")]
+    pub slow_subscriber_timeout: Duration,
+}
+
+/// Everything the server needs, resolved and checked (files read, defaults filled in).
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub bind: IpAddr,
+    pub port: u16,
+    pub web_root: PathBuf,
+    pub avatar_dirs: Vec<PathBuf>,
+    pub configs_dir: PathBuf,
+    pub publish_token: String,
+    /// True when the publish token was generated (so the banner shows it).
+    pub publish_token_generated: bool,
+    pub subscriber_token: Option<String>,
+    pub allow_origins: Vec<Origin>,
+    pub tls: Option<TlsFiles>,
+    pub legacy: bool,
+    pub allow_takeover: bool,
+    pub limits: Limits,
+}
+
+#[derive(Debug, Clone)]
+pub struct TlsFiles {
+    pub cert: PathBuf,
+    pub key: PathBuf,
+}
+
+#[derive(Debug, Clone)]
+pub struct Limits {
+    pub max_connections: usize,
+    pub max_connections_per_ip: usize,
+    pub subscriber_queue: usize,
+    pub max_publish_rate: u32,
+    pub handshake_timeout: Duration,
+    pub ping_interval: Duration,
+    pub idle_timeout: Duration,
+    pub slow_subscriber_timeout: Duration,
+}
+
+impl Args {
+    /// Fills in defaults and reads the token file.
+    pub fn resolve(self) -> anyhow::Result<Settings> {
+        let (publish_token, publish_token_generated) = match (self.token, self.token_file) {
+            (_, Some(file)) => (read_token_file(&file)?, false),
+            (Some(token), None) => (non_empty(token, "--token")?, false),
+            (None, None) => (random_token()?, true),
+        };
+        let subscriber_token = self
+            .subscriber_token
+            .map(|t| non_empty(t, "--subscriber-token"))
+            .transpose()?;
+        let allow_origins = self
+            .allow_origins
+            .iter()
+            .map(|o| {
+                parse_origin(o).with_context(|| {
+                    format!("--allow-origin {o:?} is not an origin like http://host:port")
+                })
+            })
+            .collect::<anyhow::Result<_>>()?;
+        let repo = repo_root();
+        let avatar_dirs = if self.avatars.is_empty() {
+            vec![repo.join("assets/avatars")]
+        } else {
+            self.avatars
+        };
+        if self.idle_timeout <= self.ping_interval {
+            bail!("--idle-timeout must be longer than --ping-interval");
+        }
+        Ok(Settings {
+            bind: self.bind,
+            port: self.port,
+            web_root: self
+                .web_root
+                .unwrap_or_else(|| repo.join("animator-web/dist")),
+            avatar_dirs,
+            configs_dir: self.configs.unwrap_or_else(|| repo.join("configs")),
+            publish_token,
+            publish_token_generated,
+            subscriber_token,
+            allow_origins,
+            tls: self
+                .tls_cert
+                .zip(self.tls_key)
+                .map(|(cert, key)| TlsFiles { cert, key }),
+            legacy: self.legacy,
+            allow_takeover: self.allow_takeover,
+            limits: Limits {
+                max_connections: self.max_connections,
+                max_connections_per_ip: self.max_connections_per_ip,
+                subscriber_queue: self.subscriber_queue as usize,
+                max_publish_rate: self.max_publish_rate,
+                handshake_timeout: self.handshake_timeout,
+                ping_interval: self.ping_interval,
+                idle_timeout: self.idle_timeout,
+                slow_subscriber_timeout: self.slow_subscriber_timeout,
+            },
+        })
+    }
+}
+
+fn read_token_file(path: &Path) -> anyhow::Result<String> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read token file {}", path.display()))?;
+    let token = text.lines().next().unwrap_or("").trim().to_owned();
+    non_empty(token, &format!("token file {}", path.display()))
+}
+
+fn non_empty(token: String, what: &str) -> anyhow::Result<String> {
+    if token.trim().is_empty() {
+        bail!("{what} is empty");
+    }
+    Ok(token)
+}
+
+/// 128 random bits as 32 hex digits.
+fn random_token() -> anyhow::Result<String> {
+    let mut bytes = [0u8; 16];
+    getrandom::fill(&mut bytes).context("no random source for the token")?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(args: &[&str]) -> anyhow::Result<Settings> {
+        let mut all = vec!["kamen-relay"];
+        all.extend_from_slice(args);
+        Args::try_parse_from(all)?.resolve()
+    }
+
+    #[test]
+    fn defaults_are_local_with_a_random_token() {
+        let a = parse(&["--token-file", "/dev/null/none"]);
+        assert!(
+            a.unwrap_err()
+                .to_string()
+                .contains("cannot read token file")
+        );
+        let s = parse(&[]).unwrap();
+        assert_eq!(s.bind.to_string(), "127.0.0.1");
+        assert_eq!(s.port, 8765);
+        if std::env::var_os("KAMEN_TOKEN").is_none() {
+            assert!(s.publish_token_generated);
+            assert_eq!(s.publish_token.len(), 32);
+            assert_ne!(s.publish_token, parse(&[]).unwrap().publish_token);
+        }
+        assert!(s.web_root.ends_with("animator-web/dist"));
+        assert!(s.avatar_dirs[0].ends_with("assets/avatars"));
+    }
+
+    #[test]
+    fn token_file_first_line_is_the_token() {
+        let path = std::env::temp_dir().join(format!("kamen-token-{}", std::process::id()));
+        std::fs::write(&path, "  s3cret \nignored\n").unwrap();
+        let s = parse(&["--token", "other", "--token-file", path.to_str().unwrap()]).unwrap();
+        assert_eq!(s.publish_token, "s3cret", "the file wins");
+        assert!(!s.publish_token_generated);
+        std::fs::write(&path, "\n").unwrap();
+        let err = parse(&["--token-file", path.to_str().unwrap()]).unwrap_err();
+        assert!(err.to_string().contains("is empty"), "{err}");
+        std::fs::remove_file(path).unwrap();
+    }
+
+    #[test]
+    fn bad_values_are_refused() {
+        assert!(parse(&["--tls-cert", "a.pem"]).is_err());
+        assert!(parse(&["--allow-origin", "not an origin"]).is_err());
+        assert!(parse(&["--ping-interval", "10s", "--idle-timeout", "5s"]).is_err());
+        assert!(parse(&["--subscriber-queue", "0"]).is_err());
+        let s = parse(&[
+            "--handshake-timeout",
+            "250ms",
+            "--avatars",
+            "a",
+            "--avatars",
+            "b",
+        ])
+        .unwrap();
+        assert_eq!(s.limits.handshake_timeout, Duration::from_millis(250));
+        assert_eq!(s.avatar_dirs, [PathBuf::from("a"), PathBuf::from("b")]);
+    }
+}

@@ -1,0 +1,19 @@
+//! kamen-relay: fans one tracker's face frames out to many animators, safely enough to run on a
+//! LAN host, and serves the animator page, avatars and configs.
+//!
+//! [`Args`] is the command line, [`Relay::start`] runs the server on the current tokio runtime
+//! (integration tests start it in-process on port 0).
+
+mod channels;
+mod config;
+mod files;
+mod limits;
+mod metrics;
+mod origin;
+mod routes;
+mod server;
+mod session;
+mod state;
+
+pub use config::{Args, Limits, Settings, TlsFiles};
+pub use server::Relay;

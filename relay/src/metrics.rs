@@ -1,0 +1,256 @@
+//! Prometheus metrics (`GET /metrics`, OpenMetrics text).
+
+use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::info::Info;
+use prometheus_client::registry::Registry;
+
+/// Who is on the other end of a websocket.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Role {
+    Publisher,
+    Subscriber,
+    /// A client of `--legacy` mode (publishes and subscribes at once).
+    Legacy,
+}
+
+impl Role {
+    fn label(self) -> &'static str {
+        match self {
+            Role::Publisher => "publisher",
+            Role::Subscriber => "subscriber",
+            Role::Legacy => "legacy",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Hash, EncodeLabelSet)]
+struct RoleLabel {
+    role: &'static str,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Hash, EncodeLabelSet)]
+struct ReasonLabel {
+    reason: &'static str,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Hash, EncodeLabelSet)]
+struct ChannelLabel {
+    channel: String,
+}
+
+pub struct Metrics {
+    registry: Registry,
+    connections: Family<RoleLabel, Gauge>,
+    accepted: Family<RoleLabel, Counter>,
+    messages_in: Family<RoleLabel, Counter>,
+    messages_out: Family<RoleLabel, Counter>,
+    dropped: Family<ReasonLabel, Counter>,
+    rejected: Family<ReasonLabel, Counter>,
+    closed: Family<ReasonLabel, Counter>,
+    channel_publisher: Family<ChannelLabel, Gauge>,
+    channel_subscribers: Family<ChannelLabel, Gauge>,
+}
+
+/// Every `reason` label of `kamen_relay_rejected`: listed so that each series exists (at 0) from
+/// the start, as dashboards and alerts expect.
+const REJECTED: [&str; 15] = [
+    // Refused before or at the websocket handshake.
+    "connection_limit",
+    "handshake_timeout",
+    "tls",
+    "origin",
+    "bad_channel",
+    "unauthorized",
+    "subscriber_unauthorized",
+    "publisher_busy",
+    // A publisher's message (`kamen_protocol::ProtocolError::reason`, plus the transport's).
+    "too_large",
+    "json",
+    "schema",
+    "version",
+    "range",
+    "binary",
+    "utf8",
+];
+const DROPPED: [&str; 2] = ["rate_limit", "lagged"];
+const CLOSED: [&str; 3] = ["idle_timeout", "slow_subscriber", "taken_over"];
+const ROLES: [Role; 3] = [Role::Publisher, Role::Subscriber, Role::Legacy];
+
+/// Counts a websocket in `kamen_relay_connections` while it lives.
+pub struct ConnectionGauge(Gauge);
+
+impl Drop for ConnectionGauge {
+    fn drop(&mut self) {
+        self.0.dec();
+    }
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        let mut registry = Registry::with_prefix("kamen_relay");
+        let m = Metrics {
+            connections: Family::default(),
+            accepted: Family::default(),
+            messages_in: Family::default(),
+            messages_out: Family::default(),
+            dropped: Family::default(),
+            rejected: Family::default(),
+            closed: Family::default(),
+            channel_publisher: Family::default(),
+            channel_subscribers: Family::default(),
+            registry: Registry::default(),
+        };
+        registry.register(
+            "build",
+            "Version of this relay",
+            Info::new(vec![("version", env!("CARGO_PKG_VERSION"))]),
+        );
+        registry.register(
+            "connections",
+            "Open websockets by role",
+            m.connections.clone(),
+        );
+        registry.register(
+            "connections_accepted",
+            "Websockets accepted since start, by role",
+            m.accepted.clone(),
+        );
+        registry.register(
+            "messages_in",
+            "Messages accepted from publishers (and legacy clients)",
+            m.messages_in.clone(),
+        );
+        registry.register(
+            "messages_out",
+            "Messages sent to subscribers (and legacy clients)",
+            m.messages_out.clone(),
+        );
+        registry.register(
+            "dropped",
+            "Messages not delivered: rate_limit (publisher over its cap), \
+             lagged (a subscriber too slow for its queue)",
+            m.dropped.clone(),
+        );
+        registry.register(
+            "rejected",
+            "Connections refused and publishers closed for a bad message, by reason",
+            m.rejected.clone(),
+        );
+        registry.register(
+            "closed",
+            "Websockets the relay closed for lack of activity or progress, by reason",
+            m.closed.clone(),
+        );
+        registry.register(
+            "channel_publisher",
+            "1 while the channel has a publisher",
+            m.channel_publisher.clone(),
+        );
+        registry.register(
+            "channel_subscribers",
+            "Subscribers of the channel",
+            m.channel_subscribers.clone(),
+        );
+        for role in ROLES {
+            let label = RoleLabel { role: role.label() };
+            m.connections.get_or_create_owned(&label);
+            m.accepted.get_or_create_owned(&label);
+            if role != Role::Subscriber {
+                m.messages_in.get_or_create_owned(&label);
+            }
+            if role != Role::Publisher {
+                m.messages_out.get_or_create_owned(&label);
+            }
+        }
+        for (family, reasons) in [
+            (&m.rejected, &REJECTED[..]),
+            (&m.dropped, &DROPPED[..]),
+            (&m.closed, &CLOSED[..]),
+        ] {
+            for &reason in reasons {
+                family.get_or_create_owned(&ReasonLabel { reason });
+            }
+        }
+        Metrics { registry, ..m }
+    }
+}
+
+impl Metrics {
+    /// Messages accepted from websockets of this role (a handle to count with, per message).
+    pub fn messages_in(&self, role: Role) -> Counter {
+        debug_assert!(role != Role::Subscriber);
+        self.messages_in
+            .get_or_create_owned(&RoleLabel { role: role.label() })
+    }
+
+    /// Messages sent to websockets of this role.
+    pub fn messages_out(&self, role: Role) -> Counter {
+        debug_assert!(role != Role::Publisher);
+        self.messages_out
+            .get_or_create_owned(&RoleLabel { role: role.label() })
+    }
+
+    /// Open websockets of this role.
+    pub fn open(&self, role: Role) -> i64 {
+        self.connections
+            .get_or_create(&RoleLabel { role: role.label() })
+            .get()
+    }
+
+    /// Counts a websocket of this role as accepted and open until the gauge is dropped.
+    pub fn connected(&self, role: Role) -> ConnectionGauge {
+        let label = RoleLabel { role: role.label() };
+        self.accepted.get_or_create(&label).inc();
+        let gauge = self.connections.get_or_create_owned(&label);
+        gauge.inc();
+        ConnectionGauge(gauge)
+    }
+
+    pub fn rejected(&self, reason: &'static str) {
+        debug_assert!(REJECTED.contains(&reason), "unlisted reason {reason}");
+        self.rejected.get_or_create(&ReasonLabel { reason }).inc();
+    }
+
+    pub fn dropped(&self, reason: &'static str, n: u64) {
+        debug_assert!(DROPPED.contains(&reason), "unlisted reason {reason}");
+        self.dropped
+            .get_or_create(&ReasonLabel { reason })
+            .inc_by(n);
+    }
+
+    pub fn closed(&self, reason: &'static str) {
+        debug_assert!(CLOSED.contains(&reason), "unlisted reason {reason}");
+        self.closed.get_or_create(&ReasonLabel { reason }).inc();
+    }
+
+    pub fn set_channel(&self, channel: &str, publisher: bool, subscribers: usize) {
+        let label = ChannelLabel {
+            channel: channel.to_owned(),
+        };
+        self.channel_publisher
+            .get_or_create(&label)
+            .set(i64::from(publisher));
+        self.channel_subscribers
+            .get_or_create(&label)
+            .set(subscribers as i64);
+    }
+
+    /// Forgets a channel that no longer exists, so names do not accumulate.
+    pub fn remove_channel(&self, channel: &str) {
+        let label = ChannelLabel {
+            channel: channel.to_owned(),
+        };
+        self.channel_publisher.remove(&label);
+        self.channel_subscribers.remove(&label);
+    }
+
+    pub fn encode(&self) -> String {
+        let mut text = String::new();
+        prometheus_client::encoding::text::encode(&mut text, &self.registry)
+            .expect("writing to a String cannot fail");
+        text
+    }
+}

@@ -1,0 +1,353 @@
+//! The HTTP surface: websockets, the API, metrics and static files.
+
+use std::sync::Arc;
+
+use axum::extract::ws::{WebSocket, WebSocketUpgrade};
+use axum::extract::{FromRequestParts, Path, Query, Request, State};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::{Extension, Json, Router};
+use kamen_protocol::MAX_MESSAGE_BYTES;
+use serde::Deserialize;
+use serde_json::json;
+use subtle::ConstantTimeEq;
+use tower::ServiceExt;
+use tower_http::services::{ServeDir, ServeFile};
+use tracing::warn;
+
+use crate::channels::valid_channel_name;
+use crate::files;
+use crate::limits::ConnectionPermit;
+use crate::metrics::Role;
+use crate::session;
+use crate::state::{AppState, ConnectionInfo};
+
+/// Shown for every page while the animator has not been built.
+pub const ANIMATOR_MISSING: &str = "animator not built: run scripts/build-web.sh";
+
+pub fn router(app: AppState) -> Router {
+    let mut router = Router::new()
+        .route("/ws/pub/{channel}", get(publish))
+        .route("/ws/sub/{channel}", get(subscribe))
+        .route("/api/avatars", get(avatars))
+        .route("/avatars/{*path}", get(avatar_file))
+        .route("/configs/{*path}", get(config_file))
+        .route("/healthz", get(healthz))
+        .route("/metrics", get(metrics));
+    if app.settings.legacy {
+        router = router.route("/", get(legacy_or_index));
+    }
+    router.fallback(web_root).with_state(app)
+}
+
+#[derive(Debug, Deserialize)]
+struct WsQuery {
+    token: Option<String>,
+    takeover: Option<String>,
+}
+
+/// The token from `Authorization: Bearer …`, else from `?token=`.
+fn presented_token<'a>(headers: &'a HeaderMap, query: &'a WsQuery) -> Option<&'a str> {
+    headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "))
+        .map(str::trim)
+        .or(query.token.as_deref())
+}
+
+fn token_matches(presented: Option<&str>, expected: &str) -> bool {
+    presented.is_some_and(|p| bool::from(p.as_bytes().ct_eq(expected.as_bytes())))
+}
+
+fn refused(app: &AppState, status: StatusCode, reason: &'static str, message: &str) -> Response {
+    app.metrics.rejected(reason);
+    let mut response = (status, format!("{message}\n")).into_response();
+    if status == StatusCode::UNAUTHORIZED {
+        response
+            .headers_mut()
+            .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+    }
+    response
+}
+
+/// Checks shared by both websocket endpoints: the page's origin and the channel name.
+fn check_websocket(app: &AppState, headers: &HeaderMap, channel: &str) -> Result<(), Response> {
+    if !crate::origin::allowed(headers, app.tls(), &app.settings.allow_origins) {
+        let origin = headers
+            .get(header::ORIGIN)
+            .and_then(|o| o.to_str().ok())
+            .unwrap_or("?");
+        warn!(
+            "refused a websocket from the page at {origin}; if it is yours, \
+             start the relay with --allow-origin {origin}"
+        );
+        return Err(refused(
+            app,
+            StatusCode::FORBIDDEN,
+            "origin",
+            "this page's origin may not open websockets here",
+        ));
+    }
+    if !valid_channel_name(channel) {
+        return Err(refused(
+            app,
+            StatusCode::BAD_REQUEST,
+            "bad_channel",
+            "channel names are 1 to 64 of A-Z a-z 0-9 _ - .",
+        ));
+    }
+    Ok(())
+}
+
+/// Upgrades to a websocket and runs `session` on it. The task is tracked (shutdown waits for its
+/// closing handshake) and holds the connection's slot for as long as the websocket lives.
+/// Limits: frames and messages no larger than a valid frame, small buffers (a subscriber only
+/// ever sends pongs), and a hard cap on what may wait to be written.
+fn accept<F, Fut>(
+    app: AppState,
+    ws: WebSocketUpgrade,
+    permit: Option<Arc<ConnectionPermit>>,
+    read_buffer: usize,
+    session: F,
+) -> Response
+where
+    F: FnOnce(WebSocket, AppState) -> Fut + Send + 'static,
+    Fut: Future<Output = ()> + Send + 'static,
+{
+    let task = app.tasks.token();
+    ws.max_message_size(MAX_MESSAGE_BYTES)
+        .max_frame_size(MAX_MESSAGE_BYTES)
+        .read_buffer_size(read_buffer)
+        .write_buffer_size(MAX_MESSAGE_BYTES)
+        .max_write_buffer_size(4 * MAX_MESSAGE_BYTES)
+        .on_upgrade(move |socket| async move {
+            let _held = (task, permit);
+            session(socket, app).await;
+        })
+}
+
+async fn publish(
+    State(app): State<AppState>,
+    Path(channel): Path<String>,
+    Query(query): Query<WsQuery>,
+    Extension(conn): Extension<ConnectionInfo>,
+    headers: HeaderMap,
+    ws: WebSocketUpgrade,
+) -> Response {
+    if let Err(response) = check_websocket(&app, &headers, &channel) {
+        return response;
+    }
+    if !token_matches(
+        presented_token(&headers, &query),
+        &app.settings.publish_token,
+    ) {
+        warn!(
+            "refused a publisher from {} without the right token",
+            conn.peer
+        );
+        return refused(
+            &app,
+            StatusCode::UNAUTHORIZED,
+            "unauthorized",
+            "publishing needs the relay's token (Authorization: Bearer … or ?token=)",
+        );
+    }
+    let replaceable = query
+        .takeover
+        .as_deref()
+        .is_some_and(|t| matches!(t, "" | "1" | "true" | "yes"));
+    let permit = Some(conn.permit);
+    accept(
+        app,
+        ws,
+        permit,
+        2 * MAX_MESSAGE_BYTES,
+        move |socket, app| async move {
+            let force = app.settings.allow_takeover;
+            match app.channels.publish(&channel, replaceable, force) {
+                Ok(publisher) => session::publisher(socket, app, publisher).await,
+                Err(_busy) => {
+                    app.metrics.rejected("publisher_busy");
+                    warn!("refused a second publisher on channel {channel:?}");
+                    let reason = format!("channel {channel:?} already has a publisher");
+                    session::refuse(socket, session::POLICY, reason).await;
+                }
+            }
+        },
+    )
+}
+
+async fn subscribe(
+    State(app): State<AppState>,
+    Path(channel): Path<String>,
+    Query(query): Query<WsQuery>,
+    Extension(conn): Extension<ConnectionInfo>,
+    headers: HeaderMap,
+    ws: WebSocketUpgrade,
+) -> Response {
+    if let Err(response) = check_websocket(&app, &headers, &channel) {
+        return response;
+    }
+    if let Some(expected) = &app.settings.subscriber_token
+        && !conn.peer.ip().to_canonical().is_loopback()
+        && !token_matches(presented_token(&headers, &query), expected)
+    {
+        return refused(
+            &app,
+            StatusCode::UNAUTHORIZED,
+            "subscriber_unauthorized",
+            "subscribing from another machine needs the subscriber token (?token=)",
+        );
+    }
+    accept(
+        app,
+        ws,
+        Some(conn.permit),
+        4096,
+        move |socket, app| async move {
+            let sub = app.channels.subscribe(&channel);
+            session::subscriber(socket, app, sub).await;
+        },
+    )
+}
+
+/// `/` in `--legacy` mode: the thesis's websocket, or the animator page for a plain GET.
+async fn legacy_or_index(State(app): State<AppState>, request: Request) -> Response {
+    let wants_websocket = request
+        .headers()
+        .get(header::UPGRADE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.eq_ignore_ascii_case("websocket"));
+    if !wants_websocket {
+        return web_root(State(app), request).await;
+    }
+    let (mut parts, _body) = request.into_parts();
+    let ws = match WebSocketUpgrade::from_request_parts(&mut parts, &app).await {
+        Ok(ws) => ws,
+        Err(rejection) => return rejection.into_response(),
+    };
+    let permit = parts
+        .extensions
+        .get::<ConnectionInfo>()
+        .map(|c| c.permit.clone());
+    accept(app, ws, permit, 2 * MAX_MESSAGE_BYTES, session::legacy)
+}
+
+async fn web_root(State(app): State<AppState>, request: Request) -> Response {
+    let root = &app.settings.web_root;
+    if !root.join("index.html").is_file() {
+        return (StatusCode::NOT_FOUND, format!("{ANIMATOR_MISSING}\n")).into_response();
+    }
+    match ServeDir::new(root).oneshot(request).await {
+        Ok(response) => response.into_response(),
+        Err(never) => match never {},
+    }
+}
+
+async fn avatars(State(app): State<AppState>) -> Response {
+    let settings = app.settings.clone();
+    match tokio::task::spawn_blocking(move || {
+        files::list_avatars(&settings.avatar_dirs, &settings.configs_dir)
+    })
+    .await
+    {
+        Ok(list) => Json(list).into_response(),
+        Err(err) => (StatusCode::INTERNAL_SERVER_ERROR, err.to_string()).into_response(),
+    }
+}
+
+async fn avatar_file(
+    State(app): State<AppState>,
+    Path(path): Path<String>,
+    request: Request,
+) -> Response {
+    serve_from(&app.settings.avatar_dirs, &path, request).await
+}
+
+async fn config_file(
+    State(app): State<AppState>,
+    Path(path): Path<String>,
+    request: Request,
+) -> Response {
+    serve_from(
+        std::slice::from_ref(&app.settings.configs_dir),
+        &path,
+        request,
+    )
+    .await
+}
+
+async fn serve_from(dirs: &[std::path::PathBuf], path: &str, request: Request) -> Response {
+    let Some(file) = files::resolve(dirs, path) else {
+        return (StatusCode::NOT_FOUND, "no such file\n").into_response();
+    };
+    match ServeFile::new(file).oneshot(request).await {
+        Ok(response) => response.into_response(),
+        Err(never) => match never {},
+    }
+}
+
+async fn healthz(State(app): State<AppState>) -> Response {
+    let open = |role| app.metrics.open(role);
+    let channels: Vec<_> = app
+        .channels
+        .snapshot()
+        .into_iter()
+        .map(|(name, publisher, subscribers)| {
+            json!({ "name": name, "publisher": publisher, "subscribers": subscribers })
+        })
+        .collect();
+    Json(json!({
+        "status": if app.shutdown.is_cancelled() { "stopping" } else { "ok" },
+        "version": env!("CARGO_PKG_VERSION"),
+        "uptime_s": app.started.elapsed().as_secs(),
+        "connections": {
+            "tcp": app.limiter.open_connections(),
+            "publisher": open(Role::Publisher),
+            "subscriber": open(Role::Subscriber),
+            "legacy": open(Role::Legacy),
+        },
+        "channels": channels,
+    }))
+    .into_response()
+}
+
+async fn metrics(State(app): State<AppState>) -> Response {
+    (
+        [(
+            header::CONTENT_TYPE,
+            "application/openmetrics-text; version=1.0.0; charset=utf-8",
+        )],
+        app.metrics.encode(),
+    )
+        .into_response()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn token_from_header_or_query_compared_exactly() {
+        let mut headers = HeaderMap::new();
+        let query = |t: Option<&str>| WsQuery {
+            token: t.map(Into::into),
+            takeover: None,
+        };
+        assert_eq!(presented_token(&headers, &query(Some("q"))), Some("q"));
+        headers.insert(header::AUTHORIZATION, HeaderValue::from_static("Bearer h"));
+        assert_eq!(presented_token(&headers, &query(Some("q"))), Some("h"));
+        assert!(token_matches(Some("secret"), "secret"));
+        for wrong in [
+            None,
+            Some(""),
+            Some("secre"),
+            Some("secret2"),
+            Some("SECRET"),
+        ] {
+            assert!(!token_matches(wrong, "secret"), "{wrong:?}");
+        }
+    }
+}
