@@ -24,6 +24,7 @@ trap report EXIT
 stage setup scripts/setup.sh --test
 stage "cargo fmt" cargo fmt --all -- --check
 stage "cargo clippy" cargo clippy --workspace --all-targets --release -- -D warnings
+stage "cargo clippy (wasm)" cargo clippy -p kamen-animator --target wasm32-unknown-unknown --release -- -D warnings
 # Landmarks of MediaPipe itself for kamen-mesh's parity tests (rewritten only when stale).
 stage "mediapipe reference" "$KAMEN_MEDIAPIPE_PYTHON" bench/mediapipe_reference.py
 stage "cargo test" cargo test --workspace --release
@@ -31,6 +32,9 @@ stage "cargo test" cargo test --workspace --release
 # Chromium against the real relay (avatars load and render, frames move bones, morphs and
 # pixels, thesis config, connection loss, 8 avatars; screenshots to docs/screenshots/).
 stage "build-web" scripts/build-web.sh
-stage "browser tests" bash -c 'cargo build --release -p kamen-relay && node tests/browser/run.mjs'
+stage "browser tests" bash -c 'cargo build --release -p kamen-relay -p kamen-tracker && node tests/browser/run.mjs'
+# A real GRID clip through the real tracker, relay and animator: jaw follows the mouth, lids close
+# at the labelled blinks, nothing dropped; prints capture → page latency.
+stage "end-to-end" node tests/e2e/run.mjs
 # kamen-rig's smoothing floors (jitter ≤ ½ raw, ≤ 1 frame lag); JSON lines.
 stage "rig smoothing bench" cargo bench -p kamen-rig --bench rig_smoothing

@@ -104,6 +104,8 @@ pub struct App {
     generation: u32,
     loads: Rc<RefCell<Vec<Loaded>>>,
     catalog: Rc<RefCell<Option<Catalog>>>,
+    /// The relay's `/api/backgrounds` (names); empty until it arrived or when it failed.
+    backgrounds: Rc<RefCell<Vec<String>>>,
     connections: Vec<Connection>,
     params: PageParams,
     page_errors: Vec<String>,
@@ -254,6 +256,7 @@ impl App {
             generation: 0,
             loads: Rc::default(),
             catalog: Rc::default(),
+            backgrounds: Rc::default(),
             connections: Vec::new(),
             params,
             shown_errors: Vec::new(),
@@ -285,6 +288,16 @@ impl App {
                 Err(e) => Err(e),
             };
             *catalog.borrow_mut() = Some(result);
+        });
+        let backgrounds = self.backgrounds.clone();
+        wasm_bindgen_futures::spawn_local(async move {
+            // Only the panel's menu needs them: without the list, names can still be typed.
+            if let Ok(names) = dom::fetch_text("/api/backgrounds")
+                .await
+                .and_then(|t| serde_json::from_str::<Vec<String>>(&t).map_err(|e| e.to_string()))
+            {
+                *backgrounds.borrow_mut() = names;
+            }
         });
     }
 
@@ -600,7 +613,12 @@ impl App {
                 egui::ComboBox::from_label("background")
                     .selected_text(self.background.clone())
                     .show_ui(ui, |ui| {
-                        for b in ["default", "transparent", "#000000", "#ffffff", "#00b140"] {
+                        let generated = self.backgrounds.borrow();
+                        let fixed = ["default", "transparent", "#000000", "#ffffff", "#00b140"];
+                        for b in fixed
+                            .into_iter()
+                            .chain(generated.iter().map(String::as_str))
+                        {
                             ui.selectable_value(&mut self.background, b.to_string(), b);
                         }
                     });

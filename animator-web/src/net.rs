@@ -38,12 +38,21 @@ pub struct Connection {
     pub link: Rc<RefCell<Link>>,
 }
 
+/// The subscription URL on the page's own host; the page's `?token=` (a relay's subscriber
+/// token, needed from other machines on the LAN) is passed on.
 fn url(channel: &str) -> String {
     let location = dom::window().location();
     let secure = location.protocol().map(|p| p == "https:").unwrap_or(false);
     let host = location.host().unwrap_or_else(|_| "localhost".into());
+    let token = location
+        .search()
+        .ok()
+        .and_then(|search| web_sys::UrlSearchParams::new_with_str(&search).ok())
+        .and_then(|params| params.get("token"))
+        .map(|t| format!("?token={}", js_sys::encode_uri_component(&t)))
+        .unwrap_or_default();
     format!(
-        "{}://{host}/ws/sub/{}",
+        "{}://{host}/ws/sub/{}{token}",
         if secure { "wss" } else { "ws" },
         js_sys::encode_uri_component(channel)
     )

@@ -1,5 +1,7 @@
 //! The page's URL parameters, parsed without the browser so they unit-test natively.
 
+use kamen_protocol::valid_channel_name;
+
 /// The channel used when the URL names none.
 pub const DEFAULT_CHANNEL: &str = "default";
 /// The avatar shown when the URL names none (made by kamen's avatar generator).
@@ -88,14 +90,6 @@ fn values<'a>(pairs: &'a [(String, String)], key: &'a str) -> impl Iterator<Item
     pairs.iter().filter(move |(k, _)| k == key).map(|(_, v)| v)
 }
 
-fn valid_channel(name: &str) -> bool {
-    !name.is_empty()
-        && name.len() <= kamen_protocol::MAX_NAME_LEN
-        && name
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
-}
-
 /// Parses `(key, value)` pairs as the page's `location.search` gives them (already decoded).
 ///
 /// `avatar` is repeatable and may be a comma list; each item is `URL` or `URL@channel`.
@@ -106,7 +100,7 @@ pub fn parse(pairs: &[(String, String)]) -> PageParams {
     let get = |key: &'static str| values(pairs, key);
     let mut channel = DEFAULT_CHANNEL.to_string();
     if let Some(c) = get("channel").last() {
-        if valid_channel(c) {
+        if valid_channel_name(c) {
             channel = c.clone();
         } else {
             errors.push(format!(
@@ -123,7 +117,7 @@ pub fn parse(pairs: &[(String, String)]) -> PageParams {
         }
         // `@` only separates a channel when what follows is a channel name (URLs may hold `@`).
         let (url, own) = match item.rsplit_once('@') {
-            Some((url, c)) if !url.is_empty() && valid_channel(c) => (url, Some(c)),
+            Some((url, c)) if !url.is_empty() && valid_channel_name(c) => (url, Some(c)),
             _ => (item, None),
         };
         avatars.push(AvatarSpec {

@@ -10,7 +10,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use axum::extract::ws::Utf8Bytes;
-use kamen_protocol::{Control, MAX_NAME_LEN};
+use kamen_protocol::Control;
 use tokio::sync::broadcast;
 use tokio_util::sync::CancellationToken;
 
@@ -29,15 +29,6 @@ pub struct Relayed {
 pub enum PublisherPresence {
     Gone,
     Back,
-}
-
-/// Whether a channel name is acceptable: 1 to [`MAX_NAME_LEN`] of `A-Z a-z 0-9 _ - .`.
-pub fn valid_channel_name(name: &str) -> bool {
-    !name.is_empty()
-        && name.len() <= MAX_NAME_LEN
-        && name
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'))
 }
 
 pub struct Channels {
@@ -291,16 +282,6 @@ mod tests {
 
     fn channels() -> Arc<Channels> {
         Channels::new(4, Arc::new(Metrics::default()))
-    }
-
-    #[test]
-    fn names_are_short_and_safe() {
-        assert!(valid_channel_name("default"));
-        assert!(valid_channel_name("cam-2.left_eye"));
-        assert!(valid_channel_name(&"a".repeat(MAX_NAME_LEN)));
-        for bad in ["", "a b", "../x", "é", "a/b", &"a".repeat(MAX_NAME_LEN + 1)] {
-            assert!(!valid_channel_name(bad), "{bad:?}");
-        }
     }
 
     #[test]

@@ -21,7 +21,8 @@ fn repo_root() -> &'static Path {
     name = "kamen-relay",
     version,
     about = "Relays one tracker's face frames to many animators, and serves the animator page.",
-    after_help = "Endpoints: GET / (animator), /api/avatars, /avatars/*, /configs/*, /healthz, \
+    after_help = "Endpoints: GET / (animator), /api/avatars, /avatars/*, /configs/*, /api/backgrounds, \
+    /backgrounds/*, /healthz, \
                   /metrics, /ws/pub/{channel} (token), /ws/sub/{channel}."
 )]
 pub struct Args {
@@ -41,6 +42,10 @@ pub struct Args {
     /// Directory of avatar configs, served under /configs/ [default: <repo>/configs].
     #[arg(long, value_name = "DIR")]
     pub configs: Option<PathBuf>,
+    /// Directory of background images (.png), served under /backgrounds/ and listed by
+    /// /api/backgrounds [default: <repo>/assets/backgrounds].
+    #[arg(long, value_name = "DIR")]
+    pub backgrounds: Option<PathBuf>,
     /// Token publishers must present [default: a random one, printed at start].
     #[arg(long, env = "KAMEN_TOKEN", hide_env_values = true, value_name = "T")]
     pub token: Option<String>,
@@ -105,6 +110,7 @@ pub struct Settings {
     pub web_root: PathBuf,
     pub avatar_dirs: Vec<PathBuf>,
     pub configs_dir: PathBuf,
+    pub backgrounds_dir: PathBuf,
     pub publish_token: String,
     /// True when the publish token was generated (so the banner shows it).
     pub publish_token_generated: bool,
@@ -172,6 +178,9 @@ impl Args {
                 .unwrap_or_else(|| repo.join("animator-web/dist")),
             avatar_dirs,
             configs_dir: self.configs.unwrap_or_else(|| repo.join("configs")),
+            backgrounds_dir: self
+                .backgrounds
+                .unwrap_or_else(|| repo.join("assets/backgrounds")),
             publish_token,
             publish_token_generated,
             subscriber_token,

@@ -1,4 +1,5 @@
-//! Avatars and configs on disk: the `/api/avatars` listing and safe path resolution.
+//! Avatars, configs and backgrounds on disk: the `/api/avatars` and `/api/backgrounds`
+//! listings and safe path resolution.
 
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -10,6 +11,8 @@ use serde::Serialize;
 /// `.gltf`'s `.bin` and textures).
 const AVATAR_EXTENSIONS: [&str; 3] = ["glb", "gltf", "vrm"];
 const CONFIG_EXTENSION: &str = "json";
+/// The animator shows `?background=NAME` as `/backgrounds/NAME.png`.
+const BACKGROUND_EXTENSION: &str = "png";
 
 /// Characters left as they are in a URL path segment.
 const SEGMENT: &AsciiSet = &NON_ALPHANUMERIC
@@ -59,6 +62,14 @@ pub fn list_avatars(avatar_dirs: &[PathBuf], configs_dir: &Path) -> Vec<AvatarEn
         }
     }
     avatars
+}
+
+/// The names (file stems) of the backgrounds in `dir`, sorted.
+pub fn list_backgrounds(dir: &Path) -> Vec<String> {
+    file_names(dir, |ext| ext == BACKGROUND_EXTENSION)
+        .iter()
+        .map(|file| stem(file).to_owned())
+        .collect()
 }
 
 fn stem(file: &str) -> &str {

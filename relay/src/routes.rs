@@ -8,7 +8,7 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::{Extension, Json, Router};
-use kamen_protocol::MAX_MESSAGE_BYTES;
+use kamen_protocol::{MAX_MESSAGE_BYTES, valid_channel_name};
 use serde::Deserialize;
 use serde_json::json;
 use subtle::ConstantTimeEq;
@@ -16,7 +16,6 @@ use tower::ServiceExt;
 use tower_http::services::{ServeDir, ServeFile};
 use tracing::warn;
 
-use crate::channels::valid_channel_name;
 use crate::files;
 use crate::limits::ConnectionPermit;
 use crate::metrics::Role;
@@ -33,6 +32,8 @@ pub fn router(app: AppState) -> Router {
         .route("/api/avatars", get(avatars))
         .route("/avatars/{*path}", get(avatar_file))
         .route("/configs/{*path}", get(config_file))
+        .route("/api/backgrounds", get(backgrounds))
+        .route("/backgrounds/{*path}", get(background_file))
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics));
     if app.settings.legacy {
@@ -273,6 +274,27 @@ async fn config_file(
 ) -> Response {
     serve_from(
         std::slice::from_ref(&app.settings.configs_dir),
+        &path,
+        request,
+    )
+    .await
+}
+
+async fn backgrounds(State(app): State<AppState>) -> Response {
+    let dir = app.settings.backgrounds_dir.clone();
+    match tokio::task::spawn_blocking(move || files::list_backgrounds(&dir)).await {
+        Ok(list) => Json(list).into_response(),
+        Err(err) => (StatusCode::INTERNAL_SERVER_ERROR, err.to_string()).into_response(),
+    }
+}
+
+async fn background_file(
+    State(app): State<AppState>,
+    Path(path): Path<String>,
+    request: Request,
+) -> Response {
+    serve_from(
+        std::slice::from_ref(&app.settings.backgrounds_dir),
         &path,
         request,
     )

@@ -668,6 +668,10 @@ async fn serves_the_animator_avatars_and_configs() {
     let configs = scratch_dir("configs");
     std::fs::write(configs.join("kamen.json"), b"{\"bones\":{}}").unwrap();
     std::fs::write(configs.join("kamen.thesis.json"), b"{}").unwrap();
+    let backgrounds = scratch_dir("backgrounds");
+    std::fs::write(backgrounds.join("studio.png"), b"png-bytes").unwrap();
+    std::fs::write(backgrounds.join("dusk.png"), b"png").unwrap();
+    std::fs::write(backgrounds.join("notes.txt"), b"not a background").unwrap();
     let relay = start(&[
         "--web-root",
         web.to_str().unwrap(),
@@ -675,6 +679,8 @@ async fn serves_the_animator_avatars_and_configs() {
         avatars.to_str().unwrap(),
         "--configs",
         configs.to_str().unwrap(),
+        "--backgrounds",
+        backgrounds.to_str().unwrap(),
     ])
     .await;
     let addr = relay.local_addr();
@@ -705,6 +711,12 @@ async fn serves_the_animator_avatars_and_configs() {
     assert_eq!(
         http_get(addr, "/configs/kamen.json").await.1,
         b"{\"bones\":{}}"
+    );
+    let (status, list) = http_text(addr, "/api/backgrounds").await;
+    assert_eq!((status, list.as_str()), (200, r#"["dusk","studio"]"#));
+    assert_eq!(
+        http_get(addr, "/backgrounds/studio.png").await,
+        (200, b"png-bytes".to_vec())
     );
     for bad in [
         "/avatars/../configs/kamen.json",

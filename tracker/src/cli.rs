@@ -4,7 +4,7 @@ use std::net::{SocketAddr, ToSocketAddrs};
 use std::path::{Path, PathBuf};
 
 use clap::{Parser, ValueEnum};
-use kamen_protocol::MAX_NAME_LEN;
+use kamen_protocol::{MAX_NAME_LEN, valid_channel_name};
 
 use crate::error::TrackerError;
 use crate::idle::DEFAULT_SEED;
@@ -323,15 +323,6 @@ fn parse_fps(text: &str) -> Result<f64, String> {
         Ok(fps) if fps > 0.0 && fps <= 1000.0 => Ok(fps),
         _ => Err(format!("{text:?} is not a frame rate (0 < FPS ≤ 1000)")),
     }
-}
-
-/// The relay's channel-name rule: 1 to 64 of `A-Z a-z 0-9 _ - .`.
-pub fn valid_channel_name(name: &str) -> bool {
-    !name.is_empty()
-        && name.len() <= MAX_NAME_LEN
-        && name
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'))
 }
 
 fn check_ws_url(text: &str) -> Result<url::Url, String> {

@@ -261,7 +261,8 @@ async fn run(target: PublishTarget, slot: &Slot, shared: &Shared) -> Result<u64,
             tokio_tungstenite::connect_async_tls_with_config(
                 request.clone(),
                 None,
-                false,
+                // Frames are small and latency matters: no Nagle delay.
+                true,
                 connector.clone(),
             ),
         )

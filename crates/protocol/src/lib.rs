@@ -386,6 +386,16 @@ fn check_name(field: &str, value: &str) -> Result<(), ValidationError> {
     Ok(())
 }
 
+/// Whether a relay channel name is acceptable: 1 to [`MAX_NAME_LEN`] of `A-Z a-z 0-9 _ - .`
+/// (safe in a URL path without escaping).
+pub fn valid_channel_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= MAX_NAME_LEN
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'))
+}
+
 /// Parses and validates a publisher's message: size, JSON, schema, version and ranges.
 pub fn parse_frame(text: &str) -> Result<FaceFrame, ProtocolError> {
     if text.len() > MAX_MESSAGE_BYTES {

@@ -1,8 +1,8 @@
 //! Round-trip and rejection tests on hand-written JSON.
 
 use kamen_protocol::{
-    Control, FaceFrame, Incoming, MAX_MESSAGE_BYTES, ProtocolError, RecordedFrame, parse_frame,
-    parse_incoming, parse_thesis,
+    Control, FaceFrame, Incoming, MAX_MESSAGE_BYTES, MAX_NAME_LEN, ProtocolError, RecordedFrame,
+    parse_frame, parse_incoming, parse_thesis, valid_channel_name,
 };
 
 const FULL: &str = r#"{
@@ -216,4 +216,22 @@ fn recorded_frames_round_trip() {
     };
     let text = serde_json::to_string(&none).unwrap();
     assert!(text.contains("\"landmarks\":null"));
+}
+
+#[test]
+fn channel_names_are_url_safe_and_bounded() {
+    assert!(valid_channel_name("default"));
+    assert!(valid_channel_name("cam-2.left_eye"));
+    assert!(valid_channel_name(&"a".repeat(MAX_NAME_LEN)));
+    for bad in [
+        "",
+        "a b",
+        "../x",
+        "é",
+        "a/b",
+        "a?b",
+        &"a".repeat(MAX_NAME_LEN + 1),
+    ] {
+        assert!(!valid_channel_name(bad), "{bad:?}");
+    }
 }
