@@ -35,20 +35,26 @@ bin=${CARGO_TARGET_DIR:-target}/release
 KAMEN_TOKEN=$(od -An -N16 -tx1 /dev/urandom | tr -d ' \n')
 export KAMEN_TOKEN
 
-children=()
 stop() {
+    local status=$?
     trap - INT TERM EXIT
-    # SIGINT lets the tracker close its websocket properly; the relay closes everyone on SIGTERM.
-    [[ -n "${tracker_pid:-}" ]] && kill -INT "$tracker_pid" 2>/dev/null
-    [[ -n "${relay_pid:-}" ]] && kill -TERM "$relay_pid" 2>/dev/null
-    wait "${children[@]}" 2>/dev/null || true
+    # The tracker first (SIGINT: it closes its websocket properly), then the relay (SIGTERM: it
+    # closes every animator's connection).
+    if [[ -n "${tracker_pid:-}" ]] && kill -INT "$tracker_pid" 2>/dev/null; then
+        wait "$tracker_pid" 2>/dev/null || true
+    fi
+    if [[ -n "${relay_pid:-}" ]] && kill -TERM "$relay_pid" 2>/dev/null; then
+        wait "$relay_pid" 2>/dev/null || true
+    fi
     echo "[demo] stopped"
+    exit "$status"
 }
-trap stop INT TERM EXIT
+trap stop EXIT
+# Ctrl-C is the normal way to stop the demo.
+trap 'exit 0' INT TERM
 
 "$bin/kamen-relay" --bind "$bind" --port "$port" &
 relay_pid=$!
-children+=("$relay_pid")
 for _ in $(seq 100); do
     (exec 3<>"/dev/tcp/127.0.0.1/$port") 2>/dev/null && break
     kill -0 "$relay_pid" 2>/dev/null || exit 1 # the relay said why
@@ -58,7 +64,6 @@ done
 start_tracker() {
     "$bin/kamen-tracker" "$@" --relay "ws://127.0.0.1:$port" &
     tracker_pid=$!
-    children+=("$tracker_pid")
 }
 start_idle() {
     echo "[demo] playing kamen's generated idle animation instead"
