@@ -1,21 +1,23 @@
 //! The HTTP surface: websockets, the API, metrics and static files.
 
+use std::path::PathBuf;
 use std::sync::Arc;
 
 use axum::extract::ws::{WebSocket, WebSocketUpgrade};
 use axum::extract::{FromRequestParts, Path, Query, Request, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use axum::routing::get;
+use axum::routing::{MethodRouter, get};
 use axum::{Extension, Json, Router};
 use kamen_protocol::{MAX_MESSAGE_BYTES, valid_channel_name};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::json;
 use subtle::ConstantTimeEq;
 use tower::ServiceExt;
 use tower_http::services::{ServeDir, ServeFile};
 use tracing::warn;
 
+use crate::config::Settings;
 use crate::files;
 use crate::limits::ConnectionPermit;
 use crate::metrics::Role;
@@ -30,10 +32,16 @@ pub fn router(app: AppState) -> Router {
         .route("/ws/pub/{channel}", get(publish))
         .route("/ws/sub/{channel}", get(subscribe))
         .route("/api/avatars", get(avatars))
-        .route("/avatars/{*path}", get(avatar_file))
-        .route("/configs/{*path}", get(config_file))
+        .route("/avatars/{*path}", files_in(|s| &s.avatar_dirs))
+        .route(
+            "/configs/{*path}",
+            files_in(|s| std::slice::from_ref(&s.configs_dir)),
+        )
         .route("/api/backgrounds", get(backgrounds))
-        .route("/backgrounds/{*path}", get(background_file))
+        .route(
+            "/backgrounds/{*path}",
+            files_in(|s| std::slice::from_ref(&s.backgrounds_dir)),
+        )
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics));
     if app.settings.legacy {
@@ -249,59 +257,34 @@ async fn web_root(State(app): State<AppState>, request: Request) -> Response {
 
 async fn avatars(State(app): State<AppState>) -> Response {
     let settings = app.settings.clone();
-    match tokio::task::spawn_blocking(move || {
-        files::list_avatars(&settings.avatar_dirs, &settings.configs_dir)
-    })
-    .await
-    {
-        Ok(list) => Json(list).into_response(),
-        Err(err) => (StatusCode::INTERNAL_SERVER_ERROR, err.to_string()).into_response(),
-    }
-}
-
-async fn avatar_file(
-    State(app): State<AppState>,
-    Path(path): Path<String>,
-    request: Request,
-) -> Response {
-    serve_from(&app.settings.avatar_dirs, &path, request).await
-}
-
-async fn config_file(
-    State(app): State<AppState>,
-    Path(path): Path<String>,
-    request: Request,
-) -> Response {
-    serve_from(
-        std::slice::from_ref(&app.settings.configs_dir),
-        &path,
-        request,
-    )
-    .await
+    listing(move || files::list_avatars(&settings.avatar_dirs, &settings.configs_dir)).await
 }
 
 async fn backgrounds(State(app): State<AppState>) -> Response {
     let dir = app.settings.backgrounds_dir.clone();
-    match tokio::task::spawn_blocking(move || files::list_backgrounds(&dir)).await {
+    listing(move || files::list_backgrounds(&dir)).await
+}
+
+/// A directory listing as JSON, read off the async workers.
+async fn listing<T: Serialize + Send + 'static>(
+    list: impl FnOnce() -> T + Send + 'static,
+) -> Response {
+    match tokio::task::spawn_blocking(list).await {
         Ok(list) => Json(list).into_response(),
         Err(err) => (StatusCode::INTERNAL_SERVER_ERROR, err.to_string()).into_response(),
     }
 }
 
-async fn background_file(
-    State(app): State<AppState>,
-    Path(path): Path<String>,
-    request: Request,
-) -> Response {
-    serve_from(
-        std::slice::from_ref(&app.settings.backgrounds_dir),
-        &path,
-        request,
+/// `GET <prefix>/{*path}`: the file `path` from the directories `dirs` picks in the settings.
+fn files_in(dirs: fn(&Settings) -> &[PathBuf]) -> MethodRouter<AppState> {
+    get(
+        move |State(app): State<AppState>, Path(path): Path<String>, request: Request| async move {
+            serve_from(dirs(&app.settings), &path, request).await
+        },
     )
-    .await
 }
 
-async fn serve_from(dirs: &[std::path::PathBuf], path: &str, request: Request) -> Response {
+async fn serve_from(dirs: &[PathBuf], path: &str, request: Request) -> Response {
     let Some(file) = files::resolve(dirs, path) else {
         return (StatusCode::NOT_FOUND, "no such file\n").into_response();
     };
