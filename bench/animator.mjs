@@ -1,7 +1,8 @@
 // kamen-animator frame time with 1 and 8 avatars in headless Chromium (software WebGL2), while a
 // publisher streams 25 fps frames that move the jaw, eyes and head (so morphs re-blend and
 // joints re-upload every frame). Prints JSON lines; the 1-avatar run is the baseline of the
-// ratio. Needs scripts/build-web.sh and cargo build --release -p kamen-relay.
+// ratios: 8 avatars, and 1 avatar with 4× MSAA forced on (the page's default turns it off on
+// software renderers). Needs scripts/build-web.sh and cargo build --release -p kamen-relay.
 //
 //   node bench/animator.mjs [seconds per run, default 6]
 
@@ -29,10 +30,11 @@ const relay = await startRelay({ configsDir: configs });
 const { browser, close } = await launchBrowser();
 const results = [];
 try {
-  for (const count of [1, 8]) {
-    const channel = `bench${count}`;
+  const runs = [{ count: 1, query: '' }, { count: 8, query: '' }, { count: 1, query: '&antialias=1' }];
+  for (const [run, { count, query }] of runs.entries()) {
+    const channel = `bench${run}`;
     const list = Array(count).fill(`/avatars/${AVATAR}`).join(',');
-    const page = await openAnimator(browser, relay, `avatar=${list}&gui=0&channel=${channel}`,
+    const page = await openAnimator(browser, relay, `avatar=${list}&gui=0&channel=${channel}${query}`,
       { viewport: { width: 1280, height: 720 }, timeout: 180000 });
     const pub = await publisher(browser, relay, channel, page);
     let stop = false;
@@ -56,7 +58,8 @@ try {
       await sleep(250);
     }
     const k = await page.evaluate(() => ({ frames: window.kamen.frames, t: performance.now(),
-      renderer: window.kamen.renderer, messages: window.kamen.messages, latency: window.kamen.latency_ms }));
+      renderer: window.kamen.renderer, antialias: window.kamen.antialias, messages: window.kamen.messages,
+      latency: window.kamen.latency_ms }));
     stop = true;
     await streaming;
     await pub.close();
@@ -67,17 +70,22 @@ try {
     const result = {
       bench: 'animator_frame', rev: gitRevision(), avatars: count, avatar: AVATAR,
       frame_ms: Number(frameMs.toFixed(2)), fps: Number((1000 / frameMs).toFixed(1)),
-      update_ms: Number(updateMs.toFixed(3)), latency_ms: k.latency, renderer: k.renderer,
+      update_ms: Number(updateMs.toFixed(3)), latency_ms: k.latency, renderer: k.renderer, antialias: k.antialias,
       seconds,
     };
     results.push(result);
     console.log(JSON.stringify(result));
   }
-  const [one, eight] = results;
+  const [one, eight, msaa] = results;
+  const ratio = (a, b) => Number((a / b).toFixed(2));
   console.log(JSON.stringify({
     bench: 'animator_frame_ratio', baseline: '1 avatar', avatars: 8,
-    frame_ms_ratio: Number((eight.frame_ms / one.frame_ms).toFixed(2)),
-    update_ms_ratio: Number((eight.update_ms / one.update_ms).toFixed(2)),
+    frame_ms_ratio: ratio(eight.frame_ms, one.frame_ms),
+    update_ms_ratio: ratio(eight.update_ms, one.update_ms),
+  }));
+  console.log(JSON.stringify({
+    bench: 'animator_msaa_ratio', baseline: `1 avatar, antialias ${one.antialias}`, antialias: msaa.antialias,
+    frame_ms_ratio: ratio(msaa.frame_ms, one.frame_ms),
   }));
 } finally {
   await close();

@@ -19,7 +19,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use anyhow::{Context, bail};
 use clap::Parser;
 use futures_util::{SinkExt, StreamExt};
-use kamen_protocol::{Brows, Eyes, FaceFrame, Head, Legacy, Mouth, Visemes};
+use kamen_protocol::{ARKIT_BLENDSHAPES, Brows, Eyes, FaceFrame, Head, Legacy, Mouth, Visemes};
 use serde_json::json;
 use tokio::sync::watch;
 use tokio_tungstenite::tungstenite::Message;
@@ -522,7 +522,7 @@ fn face_frame(seq: u64) -> String {
         up_l: 0.2,
         up_r: 0.25,
     });
-    for name in kamen_avatar::mapping::ARKIT_NAMES {
+    for name in ARKIT_BLENDSHAPES {
         f.shapes.insert(name.to_string(), x);
     }
     f.legacy = Some(Legacy {

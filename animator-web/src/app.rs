@@ -1,5 +1,5 @@
-//! The page: loads avatars, follows channels, renders every animation frame, draws the panel
-//! and publishes the test hook `window.kamen`.
+//! The page: loads avatars, follows relay channels (or `?ws=` websockets), renders every
+//! animation frame, draws the panel and publishes the test hook `window.kamen`.
 
 use std::cell::RefCell;
 use std::collections::HashMap;
@@ -19,19 +19,19 @@ use crate::dom::{self, Input};
 use crate::gpu::GpuAvatar;
 use crate::layout::{self, Subject};
 use crate::net::Connection;
-use crate::params::{self, AvatarSpec, Background, PageParams};
+use crate::params::{self, AvatarSpec, Background, Feed, PageParams};
 
 /// Where an avatar comes from.
 enum Source {
     Url(AvatarSpec),
-    File(web_sys::File, String),
+    File(web_sys::File, Feed),
 }
 
 /// A finished load, picked up by the frame loop.
 struct Loaded {
     slot: usize,
     generation: u32,
-    result: Result<(String, String, Avatar, Rig), String>,
+    result: Result<(String, Feed, Avatar, Rig), String>,
 }
 
 #[derive(Clone, serde::Deserialize)]
@@ -86,7 +86,7 @@ struct Stats {
 
 struct Slot {
     spec_url: String,
-    channel: String,
+    feed: Feed,
     avatar: Option<GpuAvatar>,
     error: Option<String>,
     loading: bool,
@@ -96,6 +96,8 @@ pub struct App {
     context: Context,
     canvas: HtmlCanvasElement,
     renderer: String,
+    /// Whether the canvas is multisampled.
+    antialias: bool,
     camera: Camera,
     control: OrbitControl,
     gui: Option<GUI>,
@@ -134,22 +136,10 @@ fn page_params() -> PageParams {
     params::parse(&pairs)
 }
 
-fn create_context(canvas: &HtmlCanvasElement) -> Result<(Context, String), String> {
-    let attributes = web_sys::WebGlContextAttributes::new();
-    attributes.set_alpha(true);
-    attributes.set_antialias(true);
-    attributes.set_premultiplied_alpha(true);
-    // Lets tests and screenshots read the canvas after the frame.
-    attributes.set_preserve_drawing_buffer(true);
-    let gl: web_sys::WebGl2RenderingContext = canvas
-        .get_context_with_context_options("webgl2", &attributes)
-        .map_err(|e| format!("cannot create a WebGL2 context: {e:?}"))?
-        .ok_or("this browser has no WebGL2")?
-        .dyn_into()
-        .map_err(|_| "not a WebGL2 context")?;
-    // UNMASKED_RENDERER_WEBGL from WEBGL_debug_renderer_info, when the browser shares it.
-    let renderer = gl
-        .get_extension("WEBGL_debug_renderer_info")
+/// The WebGL renderer's name: UNMASKED_RENDERER_WEBGL from WEBGL_debug_renderer_info when the
+/// browser shares it, else RENDERER.
+fn renderer_name(gl: &web_sys::WebGl2RenderingContext) -> String {
+    gl.get_extension("WEBGL_debug_renderer_info")
         .ok()
         .flatten()
         .and_then(|_| gl.get_parameter(0x9246).ok())
@@ -159,19 +149,59 @@ fn create_context(canvas: &HtmlCanvasElement) -> Result<(Context, String), Strin
                 .ok()
                 .and_then(|v| v.as_string())
         })
-        .unwrap_or_default();
+        .unwrap_or_default()
+}
+
+/// The renderer, asked of a throwaway context: a canvas's attributes (MSAA) are fixed by its
+/// first context, so the real one is made knowing it.
+fn probe_renderer() -> String {
+    let Some(gl) = dom::document()
+        .create_element("canvas")
+        .ok()
+        .and_then(|c| c.dyn_into::<HtmlCanvasElement>().ok())
+        .and_then(|c| c.get_context("webgl2").ok().flatten())
+        .and_then(|c| c.dyn_into::<web_sys::WebGl2RenderingContext>().ok())
+    else {
+        return String::new();
+    };
+    let name = renderer_name(&gl);
+    if let Ok(Some(lose)) = gl.get_extension("WEBGL_lose_context") {
+        lose.unchecked_into::<web_sys::WebglLoseContext>()
+            .lose_context();
+    }
+    name
+}
+
+fn create_context(
+    canvas: &HtmlCanvasElement,
+    antialias: Option<bool>,
+) -> Result<(Context, String, bool), String> {
+    let antialias = antialias.unwrap_or_else(|| !params::is_software_renderer(&probe_renderer()));
+    let attributes = web_sys::WebGlContextAttributes::new();
+    attributes.set_alpha(true);
+    attributes.set_antialias(antialias);
+    attributes.set_premultiplied_alpha(true);
+    // Lets tests and screenshots read the canvas after the frame.
+    attributes.set_preserve_drawing_buffer(true);
+    let gl: web_sys::WebGl2RenderingContext = canvas
+        .get_context_with_context_options("webgl2", &attributes)
+        .map_err(|e| format!("cannot create a WebGL2 context: {e:?}"))?
+        .ok_or("this browser has no WebGL2")?
+        .dyn_into()
+        .map_err(|_| "not a WebGL2 context")?;
+    let renderer = renderer_name(&gl);
     // three-d takes an Arc; the page has one thread.
     #[allow(clippy::arc_with_non_send_sync)]
     let gl = Arc::new(glow::Context::from_webgl2_context(gl));
     let context = Context::from_gl_context(gl).map_err(|e| format!("cannot start three-d: {e}"))?;
-    Ok((context, renderer))
+    Ok((context, renderer, antialias))
 }
 
-async fn load_avatar(source: Source) -> Result<(String, String, Avatar, Rig), String> {
-    let (label, channel, bytes, base, config_url, optional_config) = match source {
-        Source::File(file, channel) => {
+async fn load_avatar(source: Source) -> Result<(String, Feed, Avatar, Rig), String> {
+    let (label, feed, bytes, base, config_url, optional_config) = match source {
+        Source::File(file, feed) => {
             let bytes = dom::file_bytes(&file).await?;
-            (file.name(), channel, bytes, None, None, false)
+            (file.name(), feed, bytes, None, None, false)
         }
         Source::Url(spec) => {
             let is_default = spec.url == params::DEFAULT_AVATAR;
@@ -183,7 +213,7 @@ async fn load_avatar(source: Source) -> Result<(String, String, Avatar, Rig), St
             };
             (
                 spec.url.clone(),
-                spec.channel,
+                spec.feed,
                 bytes,
                 Some(spec.url),
                 config,
@@ -215,13 +245,31 @@ async fn load_avatar(source: Source) -> Result<(String, String, Avatar, Rig), St
         None => None,
     };
     let rig = Rig::new(&avatar, config.as_ref()).map_err(|e| format!("{label}: {e}"))?;
-    Ok((label, channel, avatar, rig))
+    Ok((label, feed, avatar, rig))
 }
 
 impl App {
     pub fn new(canvas: HtmlCanvasElement) -> Result<App, String> {
-        let (context, renderer) = create_context(&canvas)?;
-        let params = page_params();
+        let mut params = page_params();
+        let (context, renderer, antialias) = create_context(&canvas, params.antialias)?;
+        // A page served over https may not open ws:// (mixed content): say so instead of retrying.
+        let secure = dom::window()
+            .location()
+            .protocol()
+            .is_ok_and(|p| p == "https:");
+        let insecure: std::collections::BTreeSet<String> = params
+            .avatars
+            .iter()
+            .filter_map(|a| match &a.feed {
+                Feed::Url(url) if secure && url.starts_with("ws://") => Some(url.clone()),
+                _ => None,
+            })
+            .collect();
+        params.errors.extend(insecure.into_iter().map(|url| {
+            format!(
+                "ws `{url}`: this page is served over https, which cannot open ws:// — use wss://"
+            )
+        }));
         let input = Rc::new(RefCell::new(Input::default()));
         dom::install_input(&canvas, &input);
         let background = match &params.background {
@@ -249,6 +297,7 @@ impl App {
             context,
             canvas,
             renderer,
+            antialias,
             camera,
             gui,
             input,
@@ -311,9 +360,9 @@ impl App {
                     Source::Url(spec) => spec.url.clone(),
                     Source::File(f, _) => f.name(),
                 },
-                channel: match s {
-                    Source::Url(spec) => spec.channel.clone(),
-                    Source::File(_, c) => c.clone(),
+                feed: match s {
+                    Source::Url(spec) => spec.feed.clone(),
+                    Source::File(_, feed) => feed.clone(),
                 },
                 avatar: None,
                 error: None,
@@ -335,15 +384,15 @@ impl App {
         }
     }
 
-    /// One connection per channel some avatar follows.
+    /// One connection per feed some avatar follows.
     fn sync_connections(&mut self) {
-        let mut wanted: Vec<String> = self.slots.iter().map(|s| s.channel.clone()).collect();
+        let mut wanted: Vec<Feed> = self.slots.iter().map(|s| s.feed.clone()).collect();
         wanted.sort();
         wanted.dedup();
-        self.connections.retain(|c| wanted.contains(&c.channel));
-        for channel in wanted {
-            if !self.connections.iter().any(|c| c.channel == channel) {
-                self.connections.push(Connection::open(&channel));
+        self.connections.retain(|c| wanted.contains(&c.feed));
+        for feed in wanted {
+            if !self.connections.iter().any(|c| c.feed == feed) {
+                self.connections.push(Connection::open(&feed));
             }
         }
     }
@@ -359,8 +408,8 @@ impl App {
             };
             slot.loading = false;
             match load.result {
-                Ok((url, channel, avatar, rig)) => {
-                    let mut gpu = GpuAvatar::new(&self.context, url, channel, avatar, rig);
+                Ok((url, feed, avatar, rig)) => {
+                    let mut gpu = GpuAvatar::new(&self.context, url, feed, avatar, rig);
                     gpu.timeline.smoothing = self.params.smoothing;
                     slot.avatar = Some(gpu);
                     self.relayout = true;
@@ -384,10 +433,10 @@ impl App {
         let loads = self.loads.clone();
         self.generation += 1;
         let generation = self.generation;
-        let channel = self.params.channel.clone();
+        let feed = self.params.default_feed();
         self.slots = vec![Slot {
             spec_url: "(first avatar of /api/avatars)".into(),
-            channel: channel.clone(),
+            feed: feed.clone(),
             avatar: None,
             error: None,
             loading: true,
@@ -405,7 +454,7 @@ impl App {
                 })?;
                 let spec = AvatarSpec {
                     url: first.url.clone(),
-                    channel,
+                    feed,
                     config: first.config(),
                 };
                 load_avatar(Source::Url(spec)).await
@@ -478,29 +527,21 @@ impl App {
             let messages: Vec<(String, u64)> =
                 connection.link.borrow_mut().inbox.drain(..).collect();
             for (text, now_us) in messages {
+                let feed = &connection.feed;
                 match parse_incoming(&text) {
                     Ok(Incoming::Frame(frame)) => {
                         self.stats.messages += 1;
-                        let avatars = self.slots.iter_mut().filter_map(|s| s.avatar.as_mut());
-                        for (i, a) in avatars.enumerate() {
-                            if a.channel == connection.channel {
-                                a.timeline.push(&frame, now_us);
-                                if trace::enabled() {
-                                    let mut entry = a.trace_entry(frame.seq, frame.t_us, now_us);
-                                    entry["avatar"] = i.into();
-                                    trace::record(entry);
-                                }
-                            }
-                        }
+                        deliver(&mut self.slots, feed, frame.seq, frame.t_us, now_us, |t| {
+                            t.push(&frame, now_us)
+                        });
                     }
                     Ok(Incoming::Thesis(legacy)) => {
+                        // No sequence number nor timestamp: the arrival stands for both.
                         self.stats.messages += 1;
                         let seq = self.stats.messages;
-                        for a in self.slots.iter_mut().filter_map(|s| s.avatar.as_mut()) {
-                            if a.channel == connection.channel {
-                                a.timeline.push_thesis(&legacy, seq, now_us);
-                            }
-                        }
+                        deliver(&mut self.slots, feed, seq, now_us, now_us, |t| {
+                            t.push_thesis(&legacy, seq, now_us)
+                        });
                     }
                     Ok(Incoming::Control(control)) => {
                         let publisher = match control {
@@ -533,21 +574,21 @@ impl App {
                         )
                     })
                     .unwrap_or_else(|| " — connecting…".into());
+                let to = match &c.feed {
+                    Feed::Channel(channel) => format!("the relay (channel {channel})"),
+                    Feed::Url(url) => url.clone(),
+                };
                 if link.ever_connected {
                     parts.push(format!(
-                        "Connection to the relay lost (channel {}){retry}; the avatar holds its last pose.",
-                        c.channel
+                        "Connection to {to} lost{retry}; the avatar holds its last pose."
                     ));
                 } else {
-                    parts.push(format!(
-                        "Not connected to the relay (channel {}){retry}",
-                        c.channel
-                    ));
+                    parts.push(format!("Not connected to {to}{retry}"));
                 }
             } else if link.publisher == Some(false) {
                 parts.push(format!(
-                    "No tracker is publishing on channel {} yet.",
-                    c.channel
+                    "No tracker is publishing on {} yet.",
+                    c.feed.describe()
                 ));
             }
         }
@@ -579,7 +620,7 @@ impl App {
                         (_, Some(_), _) => "error (see message)".into(),
                         _ => "loading…".into(),
                     };
-                    ui.label(format!("{} @{}", short(&s.spec_url), s.channel));
+                    ui.label(format!("{} @{}", short(&s.spec_url), s.feed.name()));
                     ui.small(status);
                 }
                 ui.collapsing("Relay's avatars", |ui| match &*self.catalog.borrow() {
@@ -653,7 +694,7 @@ impl App {
                         (true, None) => "connected",
                         (false, _) => "disconnected",
                     };
-                    ui.label(format!("{}: {state}", c.channel));
+                    ui.label(format!("{}: {state}", c.feed.describe()));
                 }
                 let s = &self.stats;
                 ui.label(format!(
@@ -665,7 +706,11 @@ impl App {
                     s.message_rate,
                     s.latency_ms.map_or("–".into(), |l| format!("{l:.0} ms"))
                 ));
-                ui.small(self.renderer.as_str());
+                ui.small(format!(
+                    "{} · MSAA {}",
+                    self.renderer,
+                    if self.antialias { "on" } else { "off" }
+                ));
             });
         actions
     }
@@ -676,7 +721,7 @@ impl App {
                 Action::Show(entry, add) => {
                     let spec = AvatarSpec {
                         url: entry.url.clone(),
-                        channel: self.params.channel.clone(),
+                        feed: self.params.default_feed(),
                         config: entry.config(),
                     };
                     let mut sources: Vec<Source> = Vec::new();
@@ -685,7 +730,7 @@ impl App {
                             s.avatar.as_ref().map(|a| {
                                 Source::Url(AvatarSpec {
                                     url: a.url.clone(),
-                                    channel: a.channel.clone(),
+                                    feed: a.feed.clone(),
                                     config: None,
                                 })
                             })
@@ -698,11 +743,14 @@ impl App {
                     let pairs = [("channel".to_string(), channel.clone())];
                     let parsed = params::parse(&pairs);
                     if parsed.errors.is_empty() {
-                        self.params.channel = parsed.channel.clone();
+                        // Following a relay channel leaves any `?ws=` websocket.
+                        self.params.channel = parsed.channel;
+                        self.params.ws = None;
+                        let feed = self.params.default_feed();
                         for s in &mut self.slots {
-                            s.channel = parsed.channel.clone();
+                            s.feed = feed.clone();
                             if let Some(a) = &mut s.avatar {
-                                a.channel = parsed.channel.clone();
+                                a.feed = feed.clone();
                             }
                         }
                         self.sync_connections();
@@ -722,8 +770,8 @@ impl App {
 
         let dropped: Vec<web_sys::File> = self.input.borrow_mut().dropped.drain(..).collect();
         if let Some(file) = dropped.into_iter().next() {
-            let channel = self.params.channel.clone();
-            self.show(vec![Source::File(file, channel)]);
+            let feed = self.params.default_feed();
+            self.show(vec![Source::File(file, feed)]);
         }
         self.take_loads();
         self.resize();
@@ -836,7 +884,16 @@ impl App {
             && self.connections.iter().all(|c| c.link.borrow().connected);
         set(&hook, "connected", connected.into());
         set(&hook, "channel", self.params.channel.as_str().into());
+        set(
+            &hook,
+            "ws",
+            self.params
+                .ws
+                .as_deref()
+                .map_or(JsValue::NULL, JsValue::from),
+        );
         set(&hook, "renderer", self.renderer.as_str().into());
+        set(&hook, "antialias", self.antialias.into());
         set(&hook, "frame_ms", s.frame_ms.into());
         set(&hook, "update_ms", s.update_ms.into());
         set(&hook, "gui_ms", s.gui_ms.into());
@@ -876,7 +933,12 @@ impl App {
         for slot in &self.slots {
             let o = js_sys::Object::new();
             set(&o, "url", slot.spec_url.as_str().into());
-            set(&o, "channel", slot.channel.as_str().into());
+            let (channel, ws) = match &slot.feed {
+                Feed::Channel(c) => (JsValue::from(c.as_str()), JsValue::NULL),
+                Feed::Url(u) => (JsValue::NULL, JsValue::from(u.as_str())),
+            };
+            set(&o, "channel", channel);
+            set(&o, "ws", ws);
             set(&o, "loaded", slot.avatar.is_some().into());
             set(
                 &o,
@@ -945,6 +1007,29 @@ impl App {
         let y = (0.5 - cy as f64 * 0.5) * css_h;
         let half = ((ty - cy).abs() as f64 * 0.5 * css_h).max(1.0);
         [x - half, y - half, 2.0 * half, 2.0 * half]
+    }
+}
+
+/// Hands a received message to every avatar following `feed` (`push` adds it to a timeline),
+/// recording it in the trace when that is on.
+fn deliver(
+    slots: &mut [Slot],
+    feed: &Feed,
+    seq: u64,
+    t_us: u64,
+    now_us: u64,
+    push: impl Fn(&mut kamen_avatar::Timeline),
+) {
+    let avatars = slots.iter_mut().filter_map(|s| s.avatar.as_mut());
+    for (i, a) in avatars.enumerate() {
+        if &a.feed == feed {
+            push(&mut a.timeline);
+            if trace::enabled() {
+                let mut entry = a.trace_entry(seq, t_us, now_us);
+                entry["avatar"] = i.into();
+                trace::record(entry);
+            }
+        }
     }
 }
 

@@ -7,6 +7,8 @@ use kamen_avatar::skeleton::Bounds;
 use kamen_avatar::{Avatar, Morpher, Pose, Rig, Timeline, joint_matrices, world_matrices};
 use three_d::*;
 
+use crate::params::Feed;
+
 fn v3(v: GVec3) -> Vec3 {
     vec3(v.x, v.y, v.z)
 }
@@ -238,7 +240,7 @@ struct Draw {
 /// An avatar on the GPU with its mapping, pose and jitter buffer.
 pub struct GpuAvatar {
     pub url: String,
-    pub channel: String,
+    pub feed: Feed,
     pub avatar: Avatar,
     pub rig: Rig,
     pub pose: Pose,
@@ -256,7 +258,7 @@ pub struct GpuAvatar {
 }
 
 impl GpuAvatar {
-    pub fn new(context: &Context, url: String, channel: String, avatar: Avatar, rig: Rig) -> Self {
+    pub fn new(context: &Context, url: String, feed: Feed, avatar: Avatar, rig: Rig) -> Self {
         let materials = avatar
             .materials
             .iter()
@@ -309,7 +311,7 @@ impl GpuAvatar {
         let world = world_matrices(&avatar, &pose.rotations, GMat4::IDENTITY);
         GpuAvatar {
             url,
-            channel,
+            feed,
             avatar,
             rig,
             pose,

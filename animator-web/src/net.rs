@@ -1,4 +1,5 @@
-//! The websocket to the relay's `/ws/sub/{channel}`, reconnecting with exponential backoff.
+//! The websocket an avatar follows — the relay's `/ws/sub/{channel}` or a `?ws=` URL —
+//! reconnecting with exponential backoff.
 
 use std::cell::RefCell;
 use std::collections::VecDeque;
@@ -9,6 +10,7 @@ use wasm_bindgen::prelude::*;
 use web_sys::{CloseEvent, Event, MessageEvent, WebSocket};
 
 use crate::dom;
+use crate::params::Feed;
 
 const FIRST_RETRY_MS: f64 = 500.0;
 const MAX_RETRY_MS: f64 = 8_000.0;
@@ -32,15 +34,23 @@ pub struct Link {
     handlers: Vec<Box<dyn std::any::Any>>,
 }
 
-/// A subscription to one channel.
+/// A subscription to one feed.
 pub struct Connection {
-    pub channel: String,
+    pub feed: Feed,
     pub link: Rc<RefCell<Link>>,
+}
+
+fn url(feed: &Feed) -> String {
+    match feed {
+        Feed::Channel(channel) => channel_url(channel),
+        // As given: another server's tokens, if any, are in it.
+        Feed::Url(url) => url.clone(),
+    }
 }
 
 /// The subscription URL on the page's own host; the page's `?token=` (a relay's subscriber
 /// token, needed from other machines on the LAN) is passed on.
-fn url(channel: &str) -> String {
+fn channel_url(channel: &str) -> String {
     let location = dom::window().location();
     let secure = location.protocol().map(|p| p == "https:").unwrap_or(false);
     let host = location.host().unwrap_or_else(|_| "localhost".into());
@@ -59,14 +69,14 @@ fn url(channel: &str) -> String {
 }
 
 impl Connection {
-    pub fn open(channel: &str) -> Connection {
+    pub fn open(feed: &Feed) -> Connection {
         let link = Rc::new(RefCell::new(Link {
             retry_ms: FIRST_RETRY_MS,
             ..Link::default()
         }));
-        connect(&link, url(channel));
+        connect(&link, url(feed));
         Connection {
-            channel: channel.to_string(),
+            feed: feed.clone(),
             link,
         }
     }

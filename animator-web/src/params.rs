@@ -9,11 +9,82 @@ pub const DEFAULT_AVATAR: &str = "/avatars/kamen.glb";
 /// Its config, used when the relay has it.
 pub const DEFAULT_CONFIG: &str = "/configs/kamen.json";
 
-/// One avatar to show, with the channel it follows.
+/// Where an avatar's frames come from.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Feed {
+    /// A channel of the page's own relay: `/ws/sub/{channel}` (kamen frames only).
+    Channel(String),
+    /// Any websocket, as given: `kamen-relay --legacy`'s `/` or the thesis's own server, where
+    /// the thesis's flat messages travel.
+    Url(String),
+}
+
+impl Feed {
+    /// The channel name, or the URL.
+    pub fn name(&self) -> &str {
+        match self {
+            Feed::Channel(c) | Feed::Url(c) => c,
+        }
+    }
+
+    /// For messages: `channel NAME` or the URL.
+    pub fn describe(&self) -> String {
+        match self {
+            Feed::Channel(c) => format!("channel {c}"),
+            Feed::Url(u) => u.clone(),
+        }
+    }
+}
+
+/// Checks a websocket URL (`ws://` or `wss://`, a host, an optional port, no spaces).
+pub fn parse_ws_url(value: &str) -> Result<String, String> {
+    let v = value.trim();
+    let bad = || {
+        format!(
+            "ws `{v}`: expected a ws:// or wss:// URL with a host, e.g. ws://192.168.1.20:8765/"
+        )
+    };
+    let rest = v
+        .strip_prefix("ws://")
+        .or_else(|| v.strip_prefix("wss://"))
+        .ok_or_else(bad)?;
+    if v.chars().any(|c| c.is_whitespace() || c.is_control()) {
+        return Err(bad());
+    }
+    let authority = rest.split(['/', '?', '#']).next().unwrap_or_default();
+    let host_port = authority.rsplit('@').next().unwrap_or_default();
+    let (host, port) = match host_port.strip_prefix('[') {
+        // An IPv6 literal: `[::1]:8765`.
+        Some(v6) => {
+            let (host, after) = v6.split_once(']').ok_or_else(bad)?;
+            let port = match after {
+                "" => None,
+                p => Some(p.strip_prefix(':').ok_or_else(bad)?),
+            };
+            (host, port)
+        }
+        None => match host_port.rsplit_once(':') {
+            Some((h, p)) => (h, Some(p)),
+            None => (host_port, None),
+        },
+    };
+    let host_ok = !host.is_empty()
+        && host
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-._~%:".contains(c));
+    let port_ok = port.is_none_or(|p| p.parse::<u16>().is_ok_and(|n| n > 0));
+    if host_ok && port_ok {
+        Ok(v.to_string())
+    } else {
+        Err(bad())
+    }
+}
+
+/// One avatar to show, with where its frames come from.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AvatarSpec {
     pub url: String,
-    pub channel: String,
+    pub feed: Feed,
     /// A config URL, if one was given for it.
     pub config: Option<String>,
 }
@@ -71,10 +142,27 @@ impl Background {
     }
 }
 
+/// Whether a WebGL renderer string names a rasterizer running on the CPU. The canvas is not
+/// multisampled there unless `?antialias=1`: 4× MSAA costs about half of every frame.
+pub fn is_software_renderer(renderer: &str) -> bool {
+    let r = renderer.to_ascii_lowercase();
+    [
+        "swiftshader",
+        "llvmpipe",
+        "softpipe",
+        "software",
+        "basic render",
+    ]
+    .iter()
+    .any(|name| r.contains(name))
+}
+
 /// Everything the URL asks for.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PageParams {
     pub channel: String,
+    /// `?ws=URL`: the websocket avatars follow instead of `channel`.
+    pub ws: Option<String>,
     pub avatars: Vec<AvatarSpec>,
     /// No `?avatar`: the default avatar is shown (with its config when the relay has it).
     pub default_avatar: bool,
@@ -82,8 +170,43 @@ pub struct PageParams {
     pub gui: bool,
     /// Interpolate between frames (`?smooth=0` shows each frame as it arrives).
     pub smoothing: bool,
+    /// `?antialias=0|1` (MSAA); `None`: on, except on [software renderers](is_software_renderer).
+    pub antialias: Option<bool>,
     /// Problems with the parameters, shown on the page.
     pub errors: Vec<String>,
+}
+
+impl PageParams {
+    /// What an avatar follows unless it names its own feed: `?ws=`, else `?channel=`.
+    pub fn default_feed(&self) -> Feed {
+        default_feed(self.ws.as_deref(), &self.channel)
+    }
+}
+
+fn default_feed(ws: Option<&str>, channel: &str) -> Feed {
+    match ws {
+        Some(url) => Feed::Url(url.to_string()),
+        None => Feed::Channel(channel.to_string()),
+    }
+}
+
+/// `URL@channel` or `URL@ws://…` → the avatar URL and its own feed, if it names one. `@`
+/// only separates when what follows is a channel name or a websocket URL (URLs may hold `@`).
+fn split_feed(item: &str) -> (&str, Option<Result<Feed, String>>) {
+    for scheme in ["@ws://", "@wss://"] {
+        if let Some(at) = item.find(scheme)
+            && at > 0
+        {
+            let feed = parse_ws_url(&item[at + 1..]).map(Feed::Url);
+            return (&item[..at], Some(feed));
+        }
+    }
+    match item.rsplit_once('@') {
+        Some((url, c)) if !url.is_empty() && valid_channel_name(c) => {
+            (url, Some(Ok(Feed::Channel(c.to_string()))))
+        }
+        _ => (item, None),
+    }
 }
 
 fn values<'a>(pairs: &'a [(String, String)], key: &'a str) -> impl Iterator<Item = &'a String> {
@@ -92,7 +215,9 @@ fn values<'a>(pairs: &'a [(String, String)], key: &'a str) -> impl Iterator<Item
 
 /// Parses `(key, value)` pairs as the page's `location.search` gives them (already decoded).
 ///
-/// `avatar` is repeatable and may be a comma list; each item is `URL` or `URL@channel`.
+/// `ws` (a websocket URL) replaces the relay channel for every avatar that names none.
+/// `avatar` is repeatable and may be a comma list; each item is `URL`, `URL@channel` or
+/// `URL@ws://…`.
 /// `config` is repeatable too: the n-th config belongs to the n-th avatar, a single config to
 /// all of them.
 pub fn parse(pairs: &[(String, String)]) -> PageParams {
@@ -109,20 +234,28 @@ pub fn parse(pairs: &[(String, String)]) -> PageParams {
             ));
         }
     }
+    let ws = get("ws")
+        .last()
+        .and_then(|w| parse_ws_url(w).map_err(|e| errors.push(e)).ok());
+    let default_feed = default_feed(ws.as_deref(), &channel);
     let mut avatars = Vec::new();
     for item in get("avatar").flat_map(|v| v.split(',')) {
         let item = item.trim();
         if item.is_empty() {
             continue;
         }
-        // `@` only separates a channel when what follows is a channel name (URLs may hold `@`).
-        let (url, own) = match item.rsplit_once('@') {
-            Some((url, c)) if !url.is_empty() && valid_channel_name(c) => (url, Some(c)),
-            _ => (item, None),
+        let (url, own) = split_feed(item);
+        let feed = match own {
+            Some(Ok(feed)) => feed,
+            Some(Err(e)) => {
+                errors.push(format!("avatar `{item}`: {e}"));
+                default_feed.clone()
+            }
+            None => default_feed.clone(),
         };
         avatars.push(AvatarSpec {
             url: url.to_string(),
-            channel: own.map_or_else(|| channel.clone(), str::to_string),
+            feed,
             config: None,
         });
     }
@@ -130,7 +263,7 @@ pub fn parse(pairs: &[(String, String)]) -> PageParams {
     if default_avatar {
         avatars.push(AvatarSpec {
             url: DEFAULT_AVATAR.into(),
-            channel: channel.clone(),
+            feed: default_feed,
             config: None,
         });
     }
@@ -168,11 +301,13 @@ pub fn parse(pairs: &[(String, String)]) -> PageParams {
     };
     PageParams {
         channel,
+        ws,
         avatars,
         default_avatar,
         background,
         gui: flag("gui").unwrap_or(true),
         smoothing: flag("smooth").unwrap_or(true),
+        antialias: flag("antialias"),
         errors,
     }
 }
@@ -193,6 +328,7 @@ mod tests {
     fn defaults() {
         let page = p(&[]);
         assert_eq!(page.channel, "default");
+        assert_eq!(page.default_feed(), Feed::Channel("default".into()));
         assert!(page.default_avatar);
         assert_eq!(page.avatars[0].url, DEFAULT_AVATAR);
         assert_eq!(page.background, Background::Default);
@@ -210,7 +346,7 @@ mod tests {
         let got: Vec<(&str, &str)> = page
             .avatars
             .iter()
-            .map(|a| (a.url.as_str(), a.channel.as_str()))
+            .map(|a| (a.url.as_str(), a.feed.name()))
             .collect();
         assert_eq!(
             got,
@@ -258,5 +394,75 @@ mod tests {
         assert!(!page.gui && !page.smoothing);
         assert_eq!(page.channel, "default");
         assert!(page.errors[0].contains("bad channel!"));
+    }
+
+    #[test]
+    fn ws_replaces_the_channel_and_avatars_may_name_their_own() {
+        let page = p(&[
+            ("ws", "ws://127.0.0.1:8765/"),
+            (
+                "avatar",
+                "/avatars/a.glb,/avatars/b.glb@studio,/avatars/c.glb@wss://[::1]:9000/thesis",
+            ),
+        ]);
+        assert!(page.errors.is_empty(), "{:?}", page.errors);
+        let url = |u: &str| Feed::Url(u.into());
+        assert_eq!(page.default_feed(), url("ws://127.0.0.1:8765/"));
+        let feeds: Vec<&Feed> = page.avatars.iter().map(|a| &a.feed).collect();
+        assert_eq!(
+            feeds,
+            [
+                &url("ws://127.0.0.1:8765/"),
+                &Feed::Channel("studio".into()),
+                &url("wss://[::1]:9000/thesis"),
+            ]
+        );
+        assert_eq!(page.avatars[2].url, "/avatars/c.glb");
+        // The default avatar follows it too.
+        let page = p(&[("ws", "wss://host.lan")]);
+        assert_eq!(page.avatars[0].feed, url("wss://host.lan"));
+    }
+
+    #[test]
+    fn bad_ws_urls_are_reported_and_the_channel_is_kept() {
+        for bad in [
+            "http://host:8765/",
+            "host:8765",
+            "ws://",
+            "ws://:8765/",
+            "ws://host:99999/",
+            "ws://host:port/",
+            "ws://ho st/",
+            "ws://[::1/",
+        ] {
+            let page = p(&[("ws", bad), ("channel", "studio")]);
+            assert_eq!(page.ws, None, "{bad}");
+            assert_eq!(
+                page.avatars[0].feed,
+                Feed::Channel("studio".into()),
+                "{bad}"
+            );
+            assert!(
+                page.errors.len() == 1 && page.errors[0].contains("ws://"),
+                "{bad}: {:?}",
+                page.errors
+            );
+        }
+        let page = p(&[("avatar", "/a.glb@ws://bad host/")]);
+        assert!(page.errors[0].starts_with("avatar `/a.glb@ws://bad host/`"));
+        assert_eq!(page.avatars[0].feed, Feed::Channel("default".into()));
+    }
+
+    #[test]
+    fn software_renderers_and_the_antialias_choice() {
+        let swiftshader = "ANGLE (Google, Vulkan 1.3.0 (SwiftShader Device (Subzero) (0x0000C0DE)), SwiftShader driver)";
+        let llvmpipe = "llvmpipe (LLVM 15.0.6, 256 bits)";
+        let gpu =
+            "ANGLE (NVIDIA, NVIDIA GeForce RTX 3060 (0x00002503) Direct3D11 vs_5_0 ps_5_0, D3D11)";
+        assert!(is_software_renderer(swiftshader) && is_software_renderer(llvmpipe));
+        assert!(!is_software_renderer(gpu));
+        assert_eq!(p(&[("antialias", "1")]).antialias, Some(true));
+        assert_eq!(p(&[("antialias", "off")]).antialias, Some(false));
+        assert_eq!(p(&[]).antialias, None);
     }
 }

@@ -56,11 +56,14 @@ export async function freePort() {
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 export { sleep };
 
-/** Starts kamen-relay serving the animator, the test avatars and `configsDir`. */
-export async function startRelay({ port, configsDir }) {
+/**
+ * Starts kamen-relay serving the animator, the test avatars and `configsDir`; `args` are more
+ * options (e.g. `['--legacy']`).
+ */
+export async function startRelay({ port, configsDir, args: extra = [] }) {
   port ??= await freePort();
   const args = ['--port', String(port), '--token', TOKEN,
-    '--web-root', path.join(ROOT, 'animator-web/dist'), '--configs', configsDir];
+    '--web-root', path.join(ROOT, 'animator-web/dist'), '--configs', configsDir, ...extra];
   for (const dir of AVATAR_DIRS) args.push('--avatars', dir);
   const child = spawn(binary('kamen-relay'), args, { stdio: ['ignore', 'pipe', 'pipe'] });
   let log = '';
@@ -166,16 +169,7 @@ export async function waitHook(page, predicate, arg, timeout = 20000) {
  * the animator page, brought back to the front: hidden pages get ~1 animation frame a second.
  */
 export async function publisher(browser, relay, channel, front) {
-  const page = await browser.newPage();
-  await page.goto(`${relay.url}/api/avatars`);
-  await page.evaluate(async ({ url }) => {
-    window.pub = new WebSocket(url);
-    await new Promise((ok, fail) => {
-      window.pub.onopen = ok;
-      window.pub.onerror = () => fail(new Error('publisher could not connect'));
-    });
-  }, { url: `${relay.url.replace('http', 'ws')}/ws/pub/${channel}?token=${TOKEN}` });
-  await front?.bringToFront();
+  const page = await socketPage(browser, relay, `/ws/pub/${channel}?token=${TOKEN}`, front);
   let seq = 0;
   return {
     page,
@@ -196,6 +190,53 @@ export async function publisher(browser, relay, channel, front) {
         last = (await this.send(groups)).seq;
       }
       return { first, last };
+    },
+    close: () => page.close().catch(() => {}),
+  };
+}
+
+/** A page of the relay's origin holding `window.pub`, a browser WebSocket open on `path`. */
+async function socketPage(browser, relay, path, front) {
+  const page = await browser.newPage();
+  await page.goto(`${relay.url}/api/avatars`);
+  await page.evaluate(async ({ url }) => {
+    window.pub = new WebSocket(url);
+    await new Promise((ok, fail) => {
+      window.pub.onopen = ok;
+      window.pub.onerror = () => fail(new Error(`publisher could not connect to ${url}`));
+    });
+  }, { url: `${relay.url.replace('http', 'ws')}${path}` });
+  await front?.bringToFront();
+  return page;
+}
+
+/**
+ * A client of `kamen-relay --legacy`'s `/` sending what the thesis's tracker sent: its ten
+ * values as one flat JSON object, in its key order, formatted as Python's `json.dumps`.
+ */
+export async function thesisPublisher(browser, relay, front) {
+  const page = await socketPage(browser, relay, '/', front);
+  const KEYS = ['gap', 'rot', 'nod', 'turn', 'blinkR', 'blinkL', 'eye_R_H', 'eye_L_H', 'eye_R_V', 'eye_L_V'];
+  const dumps = (values) => `{${KEYS.map((k) => {
+    if (typeof values[k] !== 'number') throw new Error(`thesis message without ${k}`);
+    return `"${k}": ${Number.isInteger(values[k]) ? values[k].toFixed(1) : values[k]}`;
+  }).join(', ')}}`;
+  return {
+    page,
+    /** Sends one message; returns its text. */
+    async send(values) {
+      const text = dumps(values);
+      await page.evaluate((t) => window.pub.send(t), text);
+      return text;
+    },
+    /** Sends the same values at (at most) 25 messages a second for `ms`. */
+    async stream(values, ms = 400) {
+      const end = Date.now() + ms;
+      await this.send(values);
+      while (Date.now() < end) {
+        await sleep(40);
+        await this.send(values);
+      }
     },
     close: () => page.close().catch(() => {}),
   };

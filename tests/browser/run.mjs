@@ -9,7 +9,7 @@ import { after, before, describe, test } from 'node:test';
 
 import {
   ROOT, angleBetween, changed, checkBuilt, hook, launchBrowser, openAnimator, publisher,
-  removeDir, settle, sleep, snapshot, startRelay, tempDir, waitHook,
+  removeDir, settle, sleep, snapshot, startRelay, tempDir, thesisPublisher, waitHook,
 } from './lib.mjs';
 
 const SHOTS = path.join(ROOT, 'docs/screenshots');
@@ -215,11 +215,24 @@ describe('frames drive bones, morphs and pixels', () => {
   }
 });
 
-/** The z of three.js's XYZ Euler angles of a quaternion [x, y, z, w]. */
-function eulerZ([x, y, z, w]) {
+/** three.js's XYZ Euler angles of a quaternion [x, y, z, w] (away from gimbal lock). */
+function eulerXYZ([x, y, z, w]) {
   const m11 = 1 - 2 * (y * y + z * z);
   const m12 = 2 * (x * y - z * w);
-  return Math.atan2(-m12, m11);
+  const m13 = 2 * (x * z + y * w);
+  const m23 = 2 * (y * z - x * w);
+  const m33 = 1 - 2 * (x * x + y * y);
+  return [Math.atan2(-m23, m33), Math.asin(Math.max(-1, Math.min(1, m13))), Math.atan2(-m12, m11)];
+}
+
+const eulerZ = (q) => eulerXYZ(q)[2];
+
+/** The quaternion [x, y, z, w] of three.js's XYZ Euler angles. */
+function fromEulerXYZ([a, b, c]) {
+  const [c1, c2, c3] = [Math.cos(a / 2), Math.cos(b / 2), Math.cos(c / 2)];
+  const [s1, s2, s3] = [Math.sin(a / 2), Math.sin(b / 2), Math.sin(c / 2)];
+  return [s1 * c2 * c3 + c1 * s2 * s3, c1 * s2 * c3 - s1 * c2 * s3,
+    c1 * c2 * s3 + s1 * s2 * c3, c1 * c2 * c3 - s1 * s2 * s3];
 }
 
 test('the default avatar (no ?avatar) with its kamen config: expressions for the README', async () => {
@@ -290,6 +303,84 @@ test('a thesis-format config drives its bones from legacy values', async () => {
     assert.ok(angleBetween(eye, [0, 0, Math.sin(z / 2), Math.cos(z / 2)]) < 1e-3, `LeftEye ${eye}`);
   } finally {
     await pub.close();
+    await page.close();
+  }
+});
+
+test('?ws= follows kamen-relay --legacy: the thesis\'s own flat messages drive a thesis config', async () => {
+  const legacy = await startRelay({ configsDir: configs, args: ['--legacy'] });
+  const ws = `ws://127.0.0.1:${legacy.port}/`;
+  // kamen's avatar with its thesis-format config: Jaw, Head, eyes and eyelids.
+  const page = await openAnimator(browser, legacy,
+    `avatar=/avatars/kamen.glb&config=/configs/kamen.thesis.json&ws=${encodeURIComponent(ws)}&gui=0&${BG}`);
+  const pub = await thesisPublisher(browser, legacy, page);
+  try {
+    const k0 = await hook(page);
+    assert.deepEqual(k0.errors, []);
+    assert.equal(k0.ws, ws);
+    assert.equal(k0.avatars[0].ws, ws);
+    assert.deepEqual(Object.keys(k0.avatars[0].bones).sort(),
+      ['Head', 'Jaw', 'LeftEye', 'LeftEyelid', 'RightEye', 'RightEyelid']);
+    assert.deepEqual(k0.avatars[0].morphs, {}, 'a thesis config drives bones only');
+    await waitHook(page, () => window.kamen.connected);
+    const rest = Object.fromEntries(Object.entries(k0.avatars[0].bones).map(([n, q]) => [n, eulerXYZ(q)]));
+    // configs/kamen.thesis.json: jaw x = rest + gap × 5; head y = turn × −0.029; eye y = H × −2.4
+    // + 1.2 and x = V × −1.5 + 0.75 (so 0.5 centres them); eyelid x = 1.0 while blink < 0.27.
+    const expect = (v, lidsClosed) => ({
+      Head: fromEulerXYZ([0, v.turn * -0.029, 0]),
+      Jaw: fromEulerXYZ([rest.Jaw[0] + v.gap * 5, rest.Jaw[1], rest.Jaw[2]]),
+      LeftEye: fromEulerXYZ([v.eye_L_V * -1.5 + 0.75, v.eye_L_H * -2.4 + 1.2, rest.LeftEye[2]]),
+      RightEye: fromEulerXYZ([v.eye_R_V * -1.5 + 0.75, v.eye_R_H * -2.4 + 1.2, rest.RightEye[2]]),
+      LeftEyelid: fromEulerXYZ([lidsClosed ? 1 : rest.LeftEyelid[0], rest.LeftEyelid[1], rest.LeftEyelid[2]]),
+      RightEyelid: fromEulerXYZ([lidsClosed ? 1 : rest.RightEyelid[0], rest.RightEyelid[1], rest.RightEyelid[2]]),
+    });
+    const reach = async (values, lidsClosed, label) => {
+      const wanted = expect(values, lidsClosed);
+      await pub.stream(values, 300);
+      // Interpolated towards the stream's constant values: wait until every bone is there.
+      await waitHook(page, ({ wanted }) => Object.entries(wanted).every(([n, q]) => {
+        const b = window.kamen.avatars[0].bones[n];
+        return Math.abs(b[0] * q[0] + b[1] * q[1] + b[2] * q[2] + b[3] * q[3]) > Math.cos(1e-3);
+      }), { wanted });
+      await settle(page);
+      const k = await hook(page);
+      for (const [name, q] of Object.entries(wanted)) {
+        const off = angleBetween(k.avatars[0].bones[name], q);
+        assert.ok(off < 2e-3, `${label}: ${name} ${k.avatars[0].bones[name]} vs ${q}`);
+      }
+      await snapshot(page, label, k0.avatars[0].head_rect);
+      return k;
+    };
+    const open = { gap: 0.0, rot: 0.0, nod: 0.0, turn: 0.0, blinkR: 0.4, blinkL: 0.4,
+      eye_R_H: 0.5, eye_L_H: 0.5, eye_R_V: 0.5, eye_L_V: 0.5 };
+    await reach(open, false, 'neutral');
+    const moved = { gap: 0.064, rot: 0.0, nod: 0.0, turn: 15.5, blinkR: 0.12, blinkL: 0.08,
+      eye_R_H: 0.55, eye_L_H: 0.55, eye_R_V: 0.45, eye_L_V: 0.45 };
+    const k = await reach(moved, true, 'moved');
+    assert.ok(k.messages >= 10, `${k.messages} thesis messages counted`);
+    const fraction = await changed(page, 'neutral', 'moved');
+    assert.ok(fraction > 0.01, `thesis head turn, jaw and lids changed ${fraction} of the head region`);
+    await page.screenshot({ path: path.join(SHOTS, 'kamen-thesis-legacy.png') });
+    // Back above the threshold: the lids open again.
+    await reach({ ...moved, blinkR: 0.3, blinkL: 0.35 }, false, 'reopened');
+  } finally {
+    await pub.close();
+    await page.close();
+    await legacy.stop();
+  }
+});
+
+test('a bad ?ws= URL is reported on the page and the relay channel kept', async () => {
+  const page = await openAnimator(browser, relay,
+    `avatar=/avatars/kamen.glb&ws=${encodeURIComponent('http://127.0.0.1:8765/')}&gui=0&channel=badws`);
+  try {
+    const text = await page.locator('#kamen-errors').textContent();
+    assert.match(text, /ws `http:\/\/127\.0\.0\.1:8765\/`: expected a ws:\/\/ or wss:\/\/ URL/);
+    const k = await hook(page);
+    assert.equal(k.ws, null);
+    assert.equal(k.avatars[0].channel, 'badws');
+    await waitHook(page, () => window.kamen.connected);
+  } finally {
     await page.close();
   }
 });

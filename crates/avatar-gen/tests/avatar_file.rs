@@ -4,6 +4,7 @@
 mod support;
 
 use glam::{Quat, Vec3};
+use kamen_protocol::ARKIT_BLENDSHAPES;
 use support::{Model, load};
 
 /// Landmarks found in the file itself.
@@ -560,64 +561,10 @@ fn is_face_parameter(path: &str) -> bool {
     const LEGACY: [&str; 10] = [
         "gap", "rot", "nod", "turn", "blinkL", "blinkR", "eye_L_H", "eye_R_H", "eye_L_V", "eye_R_V",
     ];
-    const ARKIT: [&str; 52] = [
-        "browDownLeft",
-        "browDownRight",
-        "browInnerUp",
-        "browOuterUpLeft",
-        "browOuterUpRight",
-        "cheekPuff",
-        "cheekSquintLeft",
-        "cheekSquintRight",
-        "eyeBlinkLeft",
-        "eyeBlinkRight",
-        "eyeLookDownLeft",
-        "eyeLookDownRight",
-        "eyeLookInLeft",
-        "eyeLookInRight",
-        "eyeLookOutLeft",
-        "eyeLookOutRight",
-        "eyeLookUpLeft",
-        "eyeLookUpRight",
-        "eyeSquintLeft",
-        "eyeSquintRight",
-        "eyeWideLeft",
-        "eyeWideRight",
-        "jawForward",
-        "jawLeft",
-        "jawOpen",
-        "jawRight",
-        "mouthClose",
-        "mouthDimpleLeft",
-        "mouthDimpleRight",
-        "mouthFrownLeft",
-        "mouthFrownRight",
-        "mouthFunnel",
-        "mouthLeft",
-        "mouthLowerDownLeft",
-        "mouthLowerDownRight",
-        "mouthPressLeft",
-        "mouthPressRight",
-        "mouthPucker",
-        "mouthRight",
-        "mouthRollLower",
-        "mouthRollUpper",
-        "mouthShrugLower",
-        "mouthShrugUpper",
-        "mouthSmileLeft",
-        "mouthSmileRight",
-        "mouthStretchLeft",
-        "mouthStretchRight",
-        "mouthUpperUpLeft",
-        "mouthUpperUpRight",
-        "noseSneerLeft",
-        "noseSneerRight",
-        "tongueOut",
-    ];
     FIXED.contains(&path)
         || path
             .strip_prefix("shapes.")
-            .is_some_and(|s| ARKIT.contains(&s))
+            .is_some_and(|s| ARKIT_BLENDSHAPES.contains(&s))
         || path
             .strip_prefix("legacy.")
             .is_some_and(|s| LEGACY.contains(&s))

@@ -7,7 +7,7 @@ use crate::config::{Config, ConfigError, Curve, KamenConfig, ThesisConfig};
 use crate::face::{Face, LegacyField, Param};
 use crate::load::{Avatar, Format};
 use crate::skeleton::{Pose, world_matrices};
-use kamen_protocol::Legacy;
+use kamen_protocol::{ARKIT_BLENDSHAPES, Legacy};
 
 /// The value that drives a bone or morph: an ARKit shape when the frame carries it, else a
 /// weighted sum of face parameters.
@@ -39,6 +39,15 @@ impl Input {
             return *v;
         }
         self.terms.iter().map(|(p, g)| g * face.value(p)).sum()
+    }
+
+    /// Whether both read some same value: the same `shapes` entry or a common face parameter.
+    fn shares_value(&self, other: &Input) -> bool {
+        self.shape.is_some() && self.shape == other.shape
+            || self
+                .terms
+                .iter()
+                .any(|(p, _)| other.terms.iter().any(|(q, _)| p == q))
     }
 
     fn describe(&self) -> String {
@@ -108,6 +117,20 @@ pub struct MorphDriver {
     pub offset: f32,
     pub curve: Curve,
     pub label: String,
+}
+
+impl MorphDriver {
+    /// `input` as it is (gain 1, no offset, linear) onto `binds`.
+    fn linear(label: String, binds: Vec<(usize, usize, f32)>, input: Input) -> MorphDriver {
+        MorphDriver {
+            binds,
+            input,
+            gain: 1.0,
+            offset: 0.0,
+            curve: Curve::Linear,
+            label,
+        }
+    }
 }
 
 /// Where the config puts the camera.
@@ -264,62 +287,6 @@ pub fn find_bone(avatar: &Avatar, role: Role) -> Option<usize> {
         .or(matches.first().copied())
 }
 
-/// The 52 ARKit blendshape names.
-pub const ARKIT_NAMES: [&str; 52] = [
-    "eyeBlinkLeft",
-    "eyeLookDownLeft",
-    "eyeLookInLeft",
-    "eyeLookOutLeft",
-    "eyeLookUpLeft",
-    "eyeSquintLeft",
-    "eyeWideLeft",
-    "eyeBlinkRight",
-    "eyeLookDownRight",
-    "eyeLookInRight",
-    "eyeLookOutRight",
-    "eyeLookUpRight",
-    "eyeSquintRight",
-    "eyeWideRight",
-    "jawForward",
-    "jawLeft",
-    "jawRight",
-    "jawOpen",
-    "mouthClose",
-    "mouthFunnel",
-    "mouthPucker",
-    "mouthLeft",
-    "mouthRight",
-    "mouthSmileLeft",
-    "mouthSmileRight",
-    "mouthFrownLeft",
-    "mouthFrownRight",
-    "mouthDimpleLeft",
-    "mouthDimpleRight",
-    "mouthStretchLeft",
-    "mouthStretchRight",
-    "mouthRollLower",
-    "mouthRollUpper",
-    "mouthShrugLower",
-    "mouthShrugUpper",
-    "mouthPressLeft",
-    "mouthPressRight",
-    "mouthLowerDownLeft",
-    "mouthLowerDownRight",
-    "mouthUpperUpLeft",
-    "mouthUpperUpRight",
-    "browDownLeft",
-    "browDownRight",
-    "browInnerUp",
-    "browOuterUpLeft",
-    "browOuterUpRight",
-    "cheekPuff",
-    "cheekSquintLeft",
-    "cheekSquintRight",
-    "noseSneerLeft",
-    "noseSneerRight",
-    "tongueOut",
-];
-
 /// What kamen's own parameters give for an ARKit shape when a frame has no `shapes` entry.
 fn arkit_fallback(name: &str) -> Vec<(Param, f32)> {
     use Param::*;
@@ -351,7 +318,7 @@ fn default_morph_input(name: &str, aa_from_open: bool) -> Option<Input> {
     use Param::*;
     let n = normalize_morph_name(name);
     let arkit = |key: &str| {
-        ARKIT_NAMES
+        ARKIT_BLENDSHAPES
             .iter()
             .find(|a| a.to_ascii_lowercase() == key)
             .copied()
@@ -646,6 +613,10 @@ impl Rig {
         Ok(rig)
     }
 
+    /// The mapping without a config: head and neck bones share the head rotation, eye bones
+    /// follow the gaze, morphs follow VRM expressions or known target names. Per face feature
+    /// (mouth opening, each eyelid) the morph targets win: the jaw and eyelid bones are driven
+    /// only when no morph follows the same value.
     fn defaults(avatar: &Avatar) -> Rig {
         use Param::*;
         let mut rig = Rig::empty();
@@ -684,18 +655,6 @@ impl Rig {
             (None, Some(n)) | (Some(n), None) => model(&mut rig, n, head_turn(1.0)),
             (None, None) => {}
         }
-        let jaw = find_bone(avatar, Role::Jaw);
-        if let Some(j) = jaw {
-            model(
-                &mut rig,
-                j,
-                vec![(
-                    Vec3::X,
-                    Input::shape_or("jawOpen", &[(MouthOpen, 1.0)]),
-                    0.3,
-                )],
-            );
-        }
         let eyes = [
             (Role::LeftEye, GazeLX, GazeLY),
             (Role::RightEye, GazeRX, GazeRY),
@@ -712,21 +671,9 @@ impl Rig {
                 );
             }
         }
-        let lids = [
-            (Role::LeftEyelid, "eyeBlinkLeft", BlinkL),
-            (Role::RightEyelid, "eyeBlinkRight", BlinkR),
-        ];
-        for (role, shape, blink) in lids {
-            if let Some(l) = find_bone(avatar, role) {
-                model(
-                    &mut rig,
-                    l,
-                    vec![(Vec3::X, Input::shape_or(shape, &[(blink, 1.0)]), 0.6)],
-                );
-            }
-        }
 
         // Morphs: VRM expressions when the avatar has them, else target names.
+        let jaw = find_bone(avatar, Role::Jaw);
         let has_open = jaw.is_some()
             || avatar.expressions.is_empty()
                 && avatar
@@ -734,6 +681,7 @@ impl Rig {
                     .iter()
                     .flat_map(|m| &m.target_names)
                     .any(|n| is_mouth_open(&normalize_morph_name(n)));
+        let mut morphs: Vec<MorphDriver> = Vec::new();
         if avatar.format != Format::Gltf && !avatar.expressions.is_empty() {
             let has = |name: &str| avatar.expressions.iter().any(|e| e.name == name);
             let split_blink = has("blinkLeft") && has("blinkRight");
@@ -742,32 +690,54 @@ impl Rig {
                     continue;
                 }
                 if let Some(input) = default_morph_input(&e.name, !has_open) {
-                    rig.push_morph(e.name.clone(), e.binds.clone(), input);
+                    morphs.push(MorphDriver::linear(e.name.clone(), e.binds.clone(), input));
                 }
             }
         } else {
             for (mi, mesh) in avatar.meshes.iter().enumerate() {
                 for (ti, name) in mesh.target_names.iter().enumerate() {
                     if let Some(input) = default_morph_input(name, !has_open) {
-                        rig.push_morph(name.clone(), vec![(mi, ti, 1.0)], input);
+                        morphs.push(MorphDriver::linear(
+                            name.clone(),
+                            vec![(mi, ti, 1.0)],
+                            input,
+                        ));
                     }
                 }
             }
         }
-        rig
-    }
 
-    fn push_morph(&mut self, label: String, binds: Vec<(usize, usize, f32)>, input: Input) {
-        self.summary
-            .push(format!("morph {label} ← {}", input.describe()));
-        self.morphs.push(MorphDriver {
-            binds,
-            input,
-            gain: 1.0,
-            offset: 0.0,
-            curve: Curve::Linear,
-            label,
-        });
+        // Jaw and eyelids: the artist's morph targets when some follow the same value, the
+        // bone otherwise — never both, which would open the mouth or close the lids twice.
+        let features = [
+            (jaw, Input::shape_or("jawOpen", &[(MouthOpen, 1.0)]), 0.3),
+            (
+                find_bone(avatar, Role::LeftEyelid),
+                Input::shape_or("eyeBlinkLeft", &[(BlinkL, 1.0)]),
+                0.6,
+            ),
+            (
+                find_bone(avatar, Role::RightEyelid),
+                Input::shape_or("eyeBlinkRight", &[(BlinkR, 1.0)]),
+                0.6,
+            ),
+        ];
+        for (bone, input, gain) in features {
+            if let Some(node) = bone
+                && !morphs.iter().any(|m| m.input.shares_value(&input))
+            {
+                model(&mut rig, node, vec![(Vec3::X, input, gain)]);
+            }
+        }
+        for morph in morphs {
+            rig.summary.push(format!(
+                "morph {} ← {}",
+                morph.label,
+                morph.input.describe()
+            ));
+            rig.morphs.push(morph);
+        }
+        rig
     }
 
     /// Poses the avatar for a face: rest rotations and default weights, then every driver.

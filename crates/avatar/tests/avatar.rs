@@ -277,6 +277,93 @@ fn valid_plain_avatars_load_with_65_mapped_morphs() {
     }
 }
 
+/// The weight of the target named `name` (in whichever mesh has it).
+fn weight(avatar: &Avatar, pose: &Pose, name: &str) -> f32 {
+    let (mi, ti) = avatar
+        .meshes
+        .iter()
+        .enumerate()
+        .find_map(|(mi, m)| {
+            m.target_names
+                .iter()
+                .position(|t| t == name)
+                .map(|ti| (mi, ti))
+        })
+        .unwrap_or_else(|| panic!("no morph target {name}"));
+    pose.weights[mi][ti]
+}
+
+#[test]
+fn without_a_config_jaw_and_eyelids_follow_morphs_when_the_avatar_has_them_else_bones() {
+    // kamen's own avatar has both: Jaw and eyelid joints, and jawOpen / eyeBlink* targets.
+    let path = kamen_testdata::workspace_root().join("assets/avatars/kamen.glb");
+    let avatar = load_file(&path).unwrap();
+    let node = |name: &str| avatar.node_by_name(name).unwrap();
+    let driven = |rig: &Rig| -> Vec<String> {
+        rig.bones
+            .iter()
+            .map(|b| avatar.nodes[b.node].name.clone())
+            .collect()
+    };
+    let mut f = face();
+    f.mouth.open = 1.0;
+    f.eyes.blink_l = 1.0;
+    f.eyes.blink_r = 1.0;
+    f.head.yaw = 0.4;
+    f.eyes.gaze_l = [0.8, 0.0];
+    f.eyes.gaze_r = [0.8, 0.0];
+    let turned = |pose: &Pose, name: &str| {
+        pose.rotations[node(name)].angle_between(avatar.nodes[node(name)].rotation)
+    };
+
+    let rig = Rig::new(&avatar, None).unwrap();
+    let bones = driven(&rig);
+    for name in ["Jaw", "LeftEyelid", "RightEyelid"] {
+        assert!(!bones.iter().any(|b| b == name), "{name} driven: {bones:?}");
+    }
+    let mut pose = Pose::rest(&avatar);
+    rig.apply(&avatar, &f, &mut pose);
+    for name in ["jawOpen", "eyeBlinkLeft", "eyeBlinkRight"] {
+        assert_eq!(weight(&avatar, &pose, name), 1.0, "{name}");
+    }
+    for name in ["Jaw", "LeftEyelid", "RightEyelid"] {
+        assert!(turned(&pose, name) < 1e-6, "{name} moved");
+    }
+    // Rotation and gaze stay on the bones.
+    for name in ["Head", "Neck", "LeftEye", "RightEye"] {
+        assert!(turned(&pose, name) > 0.1, "{name} did not turn");
+    }
+
+    // The same skeleton without its morph targets: the bones open the jaw and close the lids.
+    let mut bare = avatar.clone();
+    for mesh in &mut bare.meshes {
+        mesh.target_names.clear();
+        mesh.default_weights.clear();
+        for prim in &mut mesh.primitives {
+            prim.targets.clear();
+        }
+    }
+    let rig = Rig::new(&bare, None).unwrap();
+    assert!(rig.morphs.is_empty());
+    let bones = driven(&rig);
+    for name in ["Jaw", "LeftEyelid", "RightEyelid", "Head", "LeftEye"] {
+        assert!(
+            bones.iter().any(|b| b == name),
+            "{name} not driven: {bones:?}"
+        );
+    }
+    let mut pose = Pose::rest(&bare);
+    rig.apply(&bare, &f, &mut pose);
+    assert!(
+        (turned(&pose, "Jaw") - 0.3).abs() < 1e-3,
+        "jaw opens 0.3 rad"
+    );
+    assert!(
+        (turned(&pose, "LeftEyelid") - 0.6).abs() < 1e-3,
+        "lid closes 0.6 rad"
+    );
+}
+
 #[test]
 fn valid_meshopt_avatar_names_the_missing_extension() {
     let err = load_file(&kamen_testdata::avatar_path("valid_white_m_1_casual.glb")).unwrap_err();

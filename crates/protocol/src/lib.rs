@@ -37,6 +37,64 @@ pub const MAX_HEAD_OFFSET: f32 = 100.0;
 /// Bound on the thesis's ratios (`blink*`, `eye_*`): they divide by a lid gap that can be ~0.
 pub const MAX_LEGACY_RATIO: f32 = 1000.0;
 
+/// The 52 ARKit blendshape names (Apple's `ARFaceAnchor.BlendShapeLocation`, in its order): the
+/// keys of [`FaceFrame::shapes`]. kamen's tracker sends a subset of them; avatars with morph
+/// targets of these names follow them without a config.
+pub const ARKIT_BLENDSHAPES: [&str; 52] = [
+    "eyeBlinkLeft",
+    "eyeLookDownLeft",
+    "eyeLookInLeft",
+    "eyeLookOutLeft",
+    "eyeLookUpLeft",
+    "eyeSquintLeft",
+    "eyeWideLeft",
+    "eyeBlinkRight",
+    "eyeLookDownRight",
+    "eyeLookInRight",
+    "eyeLookOutRight",
+    "eyeLookUpRight",
+    "eyeSquintRight",
+    "eyeWideRight",
+    "jawForward",
+    "jawLeft",
+    "jawRight",
+    "jawOpen",
+    "mouthClose",
+    "mouthFunnel",
+    "mouthPucker",
+    "mouthLeft",
+    "mouthRight",
+    "mouthSmileLeft",
+    "mouthSmileRight",
+    "mouthFrownLeft",
+    "mouthFrownRight",
+    "mouthDimpleLeft",
+    "mouthDimpleRight",
+    "mouthStretchLeft",
+    "mouthStretchRight",
+    "mouthRollLower",
+    "mouthRollUpper",
+    "mouthShrugLower",
+    "mouthShrugUpper",
+    "mouthPressLeft",
+    "mouthPressRight",
+    "mouthLowerDownLeft",
+    "mouthLowerDownRight",
+    "mouthUpperUpLeft",
+    "mouthUpperUpRight",
+    "browDownLeft",
+    "browDownRight",
+    "browInnerUp",
+    "browOuterUpLeft",
+    "browOuterUpRight",
+    "cheekPuff",
+    "cheekSquintLeft",
+    "cheekSquintRight",
+    "noseSneerLeft",
+    "noseSneerRight",
+    "tongueOut",
+];
+
 /// One tracked video frame: what the tracker saw, as face parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FaceFrame {

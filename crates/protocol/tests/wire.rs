@@ -1,8 +1,8 @@
 //! Round-trip and rejection tests on hand-written JSON.
 
 use kamen_protocol::{
-    Control, FaceFrame, Incoming, MAX_MESSAGE_BYTES, MAX_NAME_LEN, ProtocolError, RecordedFrame,
-    parse_frame, parse_incoming, parse_thesis, valid_channel_name,
+    ARKIT_BLENDSHAPES, Control, FaceFrame, Incoming, MAX_MESSAGE_BYTES, MAX_NAME_LEN,
+    ProtocolError, RecordedFrame, parse_frame, parse_incoming, parse_thesis, valid_channel_name,
 };
 
 const FULL: &str = r#"{
@@ -234,4 +234,19 @@ fn channel_names_are_url_safe_and_bounded() {
     ] {
         assert!(!valid_channel_name(bad), "{bad:?}");
     }
+}
+
+#[test]
+fn a_frame_with_every_arkit_blendshape_is_valid() {
+    let mut names = ARKIT_BLENDSHAPES.to_vec();
+    names.sort_unstable();
+    names.dedup();
+    assert_eq!(names.len(), 52, "distinct names");
+    let mut frame = parse_frame(FULL).unwrap();
+    frame.shapes = ARKIT_BLENDSHAPES
+        .iter()
+        .map(|n| (n.to_string(), 0.5))
+        .collect();
+    let text = frame.to_json();
+    assert_eq!(parse_frame(&text).unwrap().shapes.len(), 52);
 }
