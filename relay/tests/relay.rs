@@ -772,15 +772,8 @@ async fn tls_serves_wss_and_https() {
         relay.banner()
     );
 
-    let mut roots = rustls::RootCertStore::empty();
-    roots.add(generated.cert.der().clone()).unwrap();
-    let provider = std::sync::Arc::new(rustls::crypto::aws_lc_rs::default_provider());
-    let config = rustls::ClientConfig::builder_with_provider(provider)
-        .with_safe_default_protocol_versions()
-        .unwrap()
-        .with_root_certificates(roots)
-        .with_no_client_auth();
-    let connector = tokio_rustls::TlsConnector::from(std::sync::Arc::new(config));
+    let connector =
+        tokio_rustls::TlsConnector::from(kamen_testdata::tls_client_trusting(generated.cert.der()));
     let tls = || async {
         let tcp = TcpStream::connect(relay.local_addr()).await.unwrap();
         let name = rustls::pki_types::ServerName::try_from("localhost").unwrap();

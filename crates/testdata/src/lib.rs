@@ -189,6 +189,22 @@ fn video_size(path: &Path) -> (u32, u32) {
     (parts.next().expect("width"), parts.next().expect("height"))
 }
 
+/// A TLS client configuration that trusts only `cert` (DER): for tests against a server started
+/// with a freshly generated self-signed certificate.
+pub fn tls_client_trusting(cert: &[u8]) -> std::sync::Arc<rustls::ClientConfig> {
+    let mut roots = rustls::RootCertStore::empty();
+    roots
+        .add(rustls::pki_types::CertificateDer::from(cert.to_vec()))
+        .expect("a DER certificate");
+    let provider = std::sync::Arc::new(rustls::crypto::aws_lc_rs::default_provider());
+    let config = rustls::ClientConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .expect("the default protocol versions")
+        .with_root_certificates(roots)
+        .with_no_client_auth();
+    std::sync::Arc::new(config)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

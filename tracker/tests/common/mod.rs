@@ -313,17 +313,8 @@ impl Subscriber {
 
     /// Over `wss://`, trusting `cert` (DER).
     pub fn connect_trusting(url: &str, cert: &[u8], limit: Duration) -> Subscriber {
-        let mut roots = rustls::RootCertStore::empty();
-        roots
-            .add(rustls_pki_types::CertificateDer::from(cert.to_vec()))
-            .unwrap();
-        let provider = std::sync::Arc::new(rustls::crypto::aws_lc_rs::default_provider());
-        let config = rustls::ClientConfig::builder_with_provider(provider)
-            .with_safe_default_protocol_versions()
-            .unwrap()
-            .with_root_certificates(roots)
-            .with_no_client_auth();
-        let connector = tokio_tungstenite::Connector::Rustls(std::sync::Arc::new(config));
+        let connector =
+            tokio_tungstenite::Connector::Rustls(kamen_testdata::tls_client_trusting(cert));
         Self::connect_with(url, Some(connector), limit)
     }
 
