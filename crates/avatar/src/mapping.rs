@@ -304,6 +304,15 @@ fn arkit_fallback(name: &str) -> Vec<(Param, f32)> {
         "mouthFunnel" => vec![(VisemeO, 1.0)],
         "mouthPucker" => vec![(VisemeU, 1.0)],
         "mouthStretchLeft" | "mouthStretchRight" => vec![(MouthWide, 1.0)],
+        // Gaze x > 0 is towards the subject's left: outwards for the left eye, in for the right.
+        "eyeLookOutLeft" => vec![(GazeLX, 1.0)],
+        "eyeLookInLeft" => vec![(GazeLX, -1.0)],
+        "eyeLookInRight" => vec![(GazeRX, 1.0)],
+        "eyeLookOutRight" => vec![(GazeRX, -1.0)],
+        "eyeLookUpLeft" => vec![(GazeLY, 1.0)],
+        "eyeLookDownLeft" => vec![(GazeLY, -1.0)],
+        "eyeLookUpRight" => vec![(GazeRY, 1.0)],
+        "eyeLookDownRight" => vec![(GazeRY, -1.0)],
         _ => Vec::new(),
     }
 }
@@ -370,9 +379,23 @@ fn default_morph_input(name: &str, aa_from_open: bool) -> Option<Input> {
         "ou" | "u" | "uwu" | "fclmthu" | "visemeou" => Input::param(VisemeU),
         "ee" | "e" | "axe" | "fclmthe" | "visemeee" => Input::param(VisemeE),
         "oh" | "o" | "aoa" | "fclmtho" | "visemeoh" => Input::param(VisemeO),
+        // VRM's gaze expressions (lookAt type "expression"): the avatar's own left is the
+        // subject's left, as for the head; the weight's clamp to 0..1 keeps each one-sided.
+        "lookleft" => both_eyes(GazeLX, GazeRX, 1.0),
+        "lookright" => both_eyes(GazeLX, GazeRX, -1.0),
+        "lookup" => both_eyes(GazeLY, GazeRY, 1.0),
+        "lookdown" => both_eyes(GazeLY, GazeRY, -1.0),
         _ => return None,
     };
     Some(input)
+}
+
+/// The mean of a gaze component over both eyes, times `sign`.
+fn both_eyes(left: Param, right: Param, sign: f32) -> Input {
+    Input {
+        shape: None,
+        terms: vec![(left, 0.5 * sign), (right, 0.5 * sign)],
+    }
 }
 
 /// three.js's `PropertyBinding.sanitizeNodeName`, which the thesis's configs were written
@@ -615,8 +638,8 @@ impl Rig {
 
     /// The mapping without a config: head and neck bones share the head rotation, eye bones
     /// follow the gaze, morphs follow VRM expressions or known target names. Per face feature
-    /// (mouth opening, each eyelid) the morph targets win: the jaw and eyelid bones are driven
-    /// only when no morph follows the same value.
+    /// (mouth opening, each eyelid, a VRM's gaze) the morph targets win: the jaw, eyelid and
+    /// eye bones are driven only when no morph follows the same value.
     fn defaults(avatar: &Avatar) -> Rig {
         use Param::*;
         let mut rig = Rig::empty();
@@ -655,24 +678,9 @@ impl Rig {
             (None, Some(n)) | (Some(n), None) => model(&mut rig, n, head_turn(1.0)),
             (None, None) => {}
         }
-        let eyes = [
-            (Role::LeftEye, GazeLX, GazeLY),
-            (Role::RightEye, GazeRX, GazeRY),
-        ];
-        for (role, x, y) in eyes {
-            if let Some(e) = find_bone(avatar, role) {
-                model(
-                    &mut rig,
-                    e,
-                    vec![
-                        (Vec3::Y, Input::param(x), 0.35),
-                        (Vec3::X, Input::param(y), -0.3),
-                    ],
-                );
-            }
-        }
 
         // Morphs: VRM expressions when the avatar has them, else target names.
+        let vrm_expressions = avatar.format != Format::Gltf && !avatar.expressions.is_empty();
         let jaw = find_bone(avatar, Role::Jaw);
         let has_open = jaw.is_some()
             || avatar.expressions.is_empty()
@@ -682,7 +690,7 @@ impl Rig {
                     .flat_map(|m| &m.target_names)
                     .any(|n| is_mouth_open(&normalize_morph_name(n)));
         let mut morphs: Vec<MorphDriver> = Vec::new();
-        if avatar.format != Format::Gltf && !avatar.expressions.is_empty() {
+        if vrm_expressions {
             let has = |name: &str| avatar.expressions.iter().any(|e| e.name == name);
             let split_blink = has("blinkLeft") && has("blinkRight");
             for e in &avatar.expressions {
@@ -704,6 +712,32 @@ impl Rig {
                         ));
                     }
                 }
+            }
+        }
+
+        // Eyes: the bones, unless VRM look expressions move them (lookAt type "expression").
+        // ARKit `eyeLook*` targets do not count: on such rigs they shape the lids around
+        // eyeballs that the bones still turn.
+        let eyes = [
+            (Role::LeftEye, GazeLX, GazeLY),
+            (Role::RightEye, GazeRX, GazeRY),
+        ];
+        for (role, x, y) in eyes {
+            let gaze = Input {
+                shape: None,
+                terms: vec![(x.clone(), 1.0), (y.clone(), 1.0)],
+            };
+            if let Some(e) = find_bone(avatar, role)
+                && !(vrm_expressions && morphs.iter().any(|m| m.input.shares_value(&gaze)))
+            {
+                model(
+                    &mut rig,
+                    e,
+                    vec![
+                        (Vec3::Y, Input::param(x), 0.35),
+                        (Vec3::X, Input::param(y), -0.3),
+                    ],
+                );
             }
         }
 

@@ -278,8 +278,9 @@ fn valid_plain_avatars_load_with_65_mapped_morphs() {
 }
 
 /// The weight of the target named `name` (in whichever mesh has it).
-fn weight(avatar: &Avatar, pose: &Pose, name: &str) -> f32 {
-    let (mi, ti) = avatar
+/// `(mesh, target)` of the morph target `name`.
+fn target(avatar: &Avatar, name: &str) -> (usize, usize) {
+    avatar
         .meshes
         .iter()
         .enumerate()
@@ -289,7 +290,11 @@ fn weight(avatar: &Avatar, pose: &Pose, name: &str) -> f32 {
                 .position(|t| t == name)
                 .map(|ti| (mi, ti))
         })
-        .unwrap_or_else(|| panic!("no morph target {name}"));
+        .unwrap_or_else(|| panic!("no morph target {name}"))
+}
+
+fn weight(avatar: &Avatar, pose: &Pose, name: &str) -> f32 {
+    let (mi, ti) = target(avatar, name);
     pose.weights[mi][ti]
 }
 
@@ -362,6 +367,83 @@ fn without_a_config_jaw_and_eyelids_follow_morphs_when_the_avatar_has_them_else_
         (turned(&pose, "LeftEyelid") - 0.6).abs() < 1e-3,
         "lid closes 0.6 rad"
     );
+}
+
+#[test]
+fn vrm_look_expressions_take_the_gaze_from_the_eye_bones_and_arkit_eye_looks_follow_it() {
+    let path = kamen_testdata::workspace_root().join("assets/avatars/kamen.glb");
+    let avatar = load_file(&path).unwrap();
+    let target = |name: &str| target(&avatar, name);
+    let eye_bones_driven = |rig: &Rig| {
+        rig.bones
+            .iter()
+            .filter(|b| ["LeftEye", "RightEye"].contains(&avatar.nodes[b.node].name.as_str()))
+            .count()
+    };
+    let mut f = face();
+    f.eyes.gaze_l = [0.5, -0.3];
+    f.eyes.gaze_r = [0.7, -0.5];
+
+    // As a VRM whose lookAt is of type "expression": four look expressions bound to four of
+    // kamen.glb's targets (any targets will do: the weights are what is checked).
+    let mut vrm = avatar.clone();
+    vrm.format = Format::Vrm0;
+    let looks = [
+        ("lookLeft", "cheekPuff"),
+        ("lookRight", "mouthClose"),
+        ("lookUp", "browInnerUp"),
+        ("lookDown", "mouthPucker"),
+    ];
+    vrm.expressions = looks
+        .iter()
+        .map(|&(name, bound)| {
+            let (mi, ti) = target(bound);
+            kamen_avatar::vrm::Expression {
+                name: name.into(),
+                binds: vec![(mi, ti, 1.0)],
+                binary: false,
+            }
+        })
+        .collect();
+    let rig = Rig::new(&vrm, None).unwrap();
+    assert_eq!(eye_bones_driven(&rig), 0, "{:?}", rig.summary);
+    let mut pose = Pose::rest(&vrm);
+    rig.apply(&vrm, &f, &mut pose);
+    // Mean over the eyes: x 0.6 towards the subject's (and avatar's) left, y 0.4 down.
+    let got: Vec<f32> = looks.iter().map(|&(_, t)| weight(&vrm, &pose, t)).collect();
+    for (g, want) in got.iter().zip([0.6, 0.0, 0.0, 0.4]) {
+        assert!((g - want).abs() < 1e-6, "{looks:?}: {got:?}");
+    }
+
+    // The same VRM with look expressions bound to nothing (lookAt type "bone"): the eye bones.
+    for e in &mut vrm.expressions {
+        e.binds.clear();
+    }
+    assert_eq!(eye_bones_driven(&Rig::new(&vrm, None).unwrap()), 2);
+
+    // ARKit eyeLook targets without `shapes` in the frame follow the gaze, beside the bones.
+    let mut arkit = avatar.clone();
+    let renamed = [
+        ("eyeWideLeft", "eyeLookOutLeft"),
+        ("eyeWideRight", "eyeLookInRight"),
+        ("cheekPuff", "eyeLookDownLeft"),
+        ("browInnerUp", "eyeLookUpRight"),
+    ];
+    for (from, to) in renamed {
+        let (mi, ti) = target(from);
+        arkit.meshes[mi].target_names[ti] = to.into();
+    }
+    let rig = Rig::new(&arkit, None).unwrap();
+    assert_eq!(eye_bones_driven(&rig), 2);
+    let mut pose = Pose::rest(&arkit);
+    rig.apply(&arkit, &f, &mut pose);
+    let got: Vec<f32> = renamed
+        .iter()
+        .map(|&(_, t)| weight(&arkit, &pose, t))
+        .collect();
+    for (g, want) in got.iter().zip([0.5, 0.7, 0.3, 0.0]) {
+        assert!((g - want).abs() < 1e-6, "{renamed:?}: {got:?}");
+    }
 }
 
 #[test]
