@@ -94,7 +94,7 @@ fi
 bindgen_version=$(awk '/^name = "wasm-bindgen"$/ {getline; gsub(/[" ]/, ""); sub(/version=/, ""); print; exit}' Cargo.lock)
 [[ -n "$bindgen_version" ]] || die "wasm-bindgen is not in Cargo.lock"
 if [[ "$(wasm-bindgen --version 2>/dev/null)" != "wasm-bindgen $bindgen_version" ]]; then
-    step "building wasm-bindgen-cli $bindgen_version (once; about 5 minutes)"
+    step "building wasm-bindgen-cli $bindgen_version (once; about 2 minutes)"
     # A debug build compiles in half the time and is fast enough for one .wasm file.
     cargo install --quiet --debug wasm-bindgen-cli --version "$bindgen_version"
 fi

@@ -15,6 +15,7 @@ use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::*;
 use web_sys::HtmlCanvasElement;
 
+use crate::catalog::CatalogEntry;
 use crate::dom::{self, Input};
 use crate::gpu::GpuAvatar;
 use crate::layout::{self, Subject};
@@ -32,36 +33,6 @@ struct Loaded {
     slot: usize,
     generation: u32,
     result: Result<(String, Feed, Avatar, Rig), String>,
-}
-
-#[derive(Clone, serde::Deserialize)]
-struct CatalogConfig {
-    name: String,
-    url: String,
-}
-
-#[derive(Clone, serde::Deserialize)]
-struct CatalogEntry {
-    name: String,
-    url: String,
-    #[serde(default)]
-    configs: Vec<CatalogConfig>,
-}
-
-impl CatalogEntry {
-    /// The config to use with it: `<stem>.json` (kamen format by convention) first.
-    fn config(&self) -> Option<String> {
-        let stem = self
-            .name
-            .rsplit_once('.')
-            .map_or(self.name.as_str(), |(s, _)| s);
-        let exact = format!("{stem}.json");
-        self.configs
-            .iter()
-            .find(|c| c.name == exact)
-            .or(self.configs.first())
-            .map(|c| c.url.clone())
-    }
 }
 
 /// The relay's `/api/avatars`, or why it could not be read.

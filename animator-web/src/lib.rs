@@ -2,6 +2,7 @@
 //! avatars from the relay's face frames. Avatar logic lives in `kamen-avatar`; this crate is
 //! the thin browser edge: canvas, events, websocket, GPU buffers, panel and test hook.
 
+pub mod catalog;
 pub mod layout;
 pub mod params;
 

@@ -6,7 +6,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::fmt;
 use std::str::FromStr;
 
-use kamen_protocol::{Brows, Eyes, FaceFrame, Head, Legacy, Mouth};
+use kamen_protocol::{ARKIT_BLENDSHAPES, Brows, Eyes, FaceFrame, Head, Legacy, Mouth};
 
 /// One of the thesis's ten values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -116,10 +116,16 @@ impl FromStr for Param {
         if let Some((_, p)) = PATHS.iter().find(|(name, _)| *name == path) {
             return Ok(p.clone());
         }
-        if let Some(name) = path.strip_prefix("shapes.")
-            && !name.is_empty()
-        {
-            return Ok(Param::Shape(name.to_string()));
+        if let Some(name) = path.strip_prefix("shapes.") {
+            // A misspelt name would read 0 forever: only the names a frame can carry.
+            return if ARKIT_BLENDSHAPES.contains(&name) {
+                Ok(Param::Shape(name.to_string()))
+            } else {
+                Err(format!(
+                    "`{path}` is not an ARKit blendshape (shapes.<name> takes one of the 52, \
+                     e.g. shapes.jawOpen, shapes.eyeBlinkLeft, shapes.mouthSmileLeft)"
+                ))
+            };
         }
         if let Some(name) = path.strip_prefix("legacy.")
             && let Some((field, _)) = LEGACY_NAMES.iter().find(|(_, n)| *n == name)

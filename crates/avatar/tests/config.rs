@@ -91,6 +91,10 @@ fn kamen_config_errors_name_the_problem() {
         r#"{"kamen_config": 1, "morphs": [{"target": "x", "from": "mouth.open", "curve": "cubic"}]}"#,
         "cubic",
     );
+    bad(
+        r#"{"kamen_config": 1, "morphs": [{"target": "x", "from": "shapes.jawOpn"}]}"#,
+        "`shapes.jawOpn` is not an ARKit blendshape",
+    );
     bad(r#"{"kamen_config": 1, "bonez": []}"#, "bonez");
     bad(r#"[1, 2]"#, "neither");
 }
