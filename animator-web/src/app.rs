@@ -42,6 +42,10 @@ type Catalog = Result<Vec<CatalogEntry>, String>;
 struct Stats {
     frames: u64,
     messages: u64,
+    /// Messages that were neither frames nor control messages (a `?ws=` server forwards
+    /// anything), and why the last one was.
+    ignored: u64,
+    last_ignored: Option<String>,
     fps: f64,
     frame_ms: f64,
     update_ms: f64,
@@ -523,7 +527,19 @@ impl App {
                         connection.link.borrow_mut().publisher = Some(publisher);
                     }
                     Err(e) => {
-                        web_sys::console::warn_1(&format!("kamen: ignored a message: {e}").into());
+                        self.stats.ignored += 1;
+                        // Logged at 1, 2, 4, 8, … so a stream of garbage cannot flood the console.
+                        if self.stats.ignored.is_power_of_two() {
+                            web_sys::console::warn_1(
+                                &format!(
+                                    "kamen: ignored a message from {} ({} so far): {e}",
+                                    feed.describe(),
+                                    self.stats.ignored
+                                )
+                                .into(),
+                            );
+                        }
+                        self.stats.last_ignored = Some(e.to_string());
                     }
                 }
             }
@@ -672,6 +688,9 @@ impl App {
                     "{:.0} FPS · frame {:.1} ms · update {:.2} ms",
                     s.fps, s.frame_ms, s.update_ms
                 ));
+                if let Some(why) = &s.last_ignored {
+                    ui.small(format!("{} messages ignored, the last: {why}", s.ignored));
+                }
                 ui.label(format!(
                     "{:.0} messages/s · latency {}",
                     s.message_rate,
@@ -851,6 +870,7 @@ impl App {
         set(&hook, "fps", s.fps.into());
         set(&hook, "frames", (s.frames as f64).into());
         set(&hook, "messages", (s.messages as f64).into());
+        set(&hook, "ignored", (s.ignored as f64).into());
         let connected = !self.connections.is_empty()
             && self.connections.iter().all(|c| c.link.borrow().connected);
         set(&hook, "connected", connected.into());

@@ -363,6 +363,14 @@ test('?ws= follows kamen-relay --legacy: the thesis\'s own flat messages drive a
     await page.screenshot({ path: path.join(SHOTS, 'kamen-thesis-legacy.png') });
     // Back above the threshold: the lids open again.
     await reach({ ...moved, blinkR: 0.3, blinkL: 0.35 }, false, 'reopened');
+    // The thesis's server forwards anything: garbage is counted and skipped, the stream goes on.
+    assert.equal(k.ignored, 0);
+    await pub.page.evaluate(() => {
+      window.pub.send('not json');
+      window.pub.send('{"gap": "wide"}');
+    });
+    await waitHook(page, () => window.kamen.ignored === 2);
+    await reach(open, false, 'after garbage');
   } finally {
     await pub.close();
     await page.close();
