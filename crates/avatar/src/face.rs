@@ -199,10 +199,6 @@ impl Face {
         }
     }
 
-    pub fn has_shape(&self, name: &str) -> bool {
-        self.shapes.contains_key(name)
-    }
-
     pub fn value(&self, param: &Param) -> f32 {
         let (h, e, m, b) = (&self.head, &self.eyes, &self.mouth, &self.brows);
         match param {

@@ -139,11 +139,6 @@ impl Rig {
         &self.config
     }
 
-    /// Changes the tuning; the state (filters, learnt levels) carries on.
-    pub fn set_config(&mut self, config: RigConfig) {
-        self.config = config;
-    }
-
     /// One frame: `landmarks` are the mesh's 478 points (pixels, relative depth × width) or
     /// `None` when no face was found (the last pose is held, `face` = false). `t_us` is the
     /// capture time in microseconds.
