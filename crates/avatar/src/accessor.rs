@@ -43,10 +43,26 @@ fn slice<'b>(
     let buffer = buffers
         .get(view.buffer().index())
         .ok_or_else(|| broken(accessor_index, "its buffer is missing"))?;
-    buffer
-        .get(view.offset()..view.offset() + view.length())
+    view.offset()
+        .checked_add(view.length())
+        .and_then(|end| buffer.get(view.offset()..end))
         .ok_or_else(|| broken(accessor_index, "its buffer view lies outside the buffer"))
 }
+
+/// Whether `count` elements of `element` bytes, `stride` apart from `start`, lie within `len`
+/// bytes (in checked arithmetic: counts come from the file).
+fn fits(start: usize, count: usize, stride: usize, element: usize, len: usize) -> bool {
+    count == 0
+        || stride
+            .checked_mul(count - 1)
+            .and_then(|x| x.checked_add(start))
+            .and_then(|x| x.checked_add(element))
+            .is_some_and(|end| end <= len)
+}
+
+/// Most values an accessor without a buffer view (zeros, or sparse substitutions on zeros) may
+/// declare: its size is not bounded by any data in the file.
+const MAX_VALUES_WITHOUT_DATA: usize = 1 << 24;
 
 fn broken(index: usize, problem: &str) -> LoadError {
     LoadError::Invalid(format!("accessor {index}: {problem}"))
@@ -63,17 +79,30 @@ pub(crate) fn read(
     let normalized = accessor.normalized();
     let size = component_size(data_type);
     let index = accessor.index();
-    let mut values = vec![0.0; count * components];
-    if let Some(view) = accessor.view() {
-        let bytes = slice(buffers, &view, index)?;
-        let stride = view.stride().unwrap_or(size * components);
-        let start = accessor.offset();
-        if count > 0 {
-            let end = start + stride * (count - 1) + size * components;
-            if end > bytes.len() {
+    let total = count
+        .checked_mul(components)
+        .filter(|&total| accessor.view().is_some() || total <= MAX_VALUES_WITHOUT_DATA)
+        .ok_or_else(|| {
+            broken(
+                index,
+                &format!("declares {count} elements without their data"),
+            )
+        })?;
+    // Bounds first: the allocation below is only as large as data the file really holds.
+    let view = match accessor.view() {
+        Some(view) => {
+            let bytes = slice(buffers, &view, index)?;
+            let stride = view.stride().unwrap_or(size * components);
+            let start = accessor.offset();
+            if !fits(start, count, stride, size * components, bytes.len()) {
                 return Err(broken(index, "its data runs past the buffer view"));
             }
+            Some((bytes, stride, start))
         }
+        None => None,
+    };
+    let mut values = vec![0.0; total];
+    if let Some((bytes, stride, start)) = view {
         for (element, chunk) in values.chunks_mut(components).enumerate() {
             let base = start + element * stride;
             for (c, value) in chunk.iter_mut().enumerate() {
@@ -99,8 +128,14 @@ pub(crate) fn read(
         let value_bytes = slice(buffers, &sparse.values().view(), index)?;
         let index_start = indices.offset();
         let value_start = sparse.values().offset();
-        if index_start + n * index_size > index_bytes.len()
-            || value_start + n * components * size > value_bytes.len()
+        if !fits(index_start, n, index_size, index_size, index_bytes.len())
+            || !fits(
+                value_start,
+                n,
+                components * size,
+                components * size,
+                value_bytes.len(),
+            )
         {
             return Err(broken(index, "its sparse data runs past the buffer view"));
         }

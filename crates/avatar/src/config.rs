@@ -298,6 +298,13 @@ impl Config {
         } else if value.get("bones").is_some_and(Value::is_object) {
             let thesis: ThesisConfig = serde_json::from_value(value)
                 .map_err(|e| ConfigError(format!("thesis format: {e}")))?;
+            if let Some(s) = thesis.scale_factor
+                && !(s.is_finite() && s > 0.0)
+            {
+                return Err(ConfigError(format!(
+                    "thesis format: scale_factor must be a positive number, got {s}"
+                )));
+            }
             Ok(Config::Thesis(Box::new(thesis)))
         } else {
             Err(ConfigError(
@@ -321,6 +328,11 @@ impl Config {
             .map(|(i, b)| {
                 let at = |e: String| format!("bones[{i}] ({}): {e}", b.node);
                 finite(&format!("bones[{i}]"), &[b.gain, b.offset])?;
+                if let (Some(min), Some(max)) = (b.min, b.max)
+                    && min > max
+                {
+                    return Err(at(format!("min {min} is above max {max}")));
+                }
                 Ok(BoneEntry {
                     from: b.from.parse().map_err(at)?,
                     axis: Axis::parse(&b.axis).map_err(at)?,

@@ -561,6 +561,17 @@ fn load_mesh(mesh: &gltf::Mesh, json: &Value, buffers: &[Vec<u8>]) -> Result<Mes
                 .normals()
                 .map(|a| read_f32::<3>(&a, buffers))
                 .transpose()?;
+            for (attribute, len) in [
+                ("POSITION", dpos.as_ref().map(Vec::len)),
+                ("NORMAL", dnor.as_ref().map(Vec::len)),
+            ] {
+                if let Some(len) = len.filter(|&len| len != n) {
+                    return Err(LoadError::Invalid(what(&format!(
+                        "morph target {} {attribute} has {len} elements, POSITION has {n}",
+                        targets.len()
+                    ))));
+                }
+            }
             let mut sparse = MorphTarget::default();
             for v in 0..n {
                 let p = dpos.as_ref().map_or(Vec3::ZERO, |d| Vec3::from(d[v]));

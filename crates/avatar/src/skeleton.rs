@@ -169,7 +169,8 @@ pub fn head_bounds(
                         let joints = &avatar.skins[skin].joints;
                         let w = prim.weights[v];
                         let head_weight: f32 = (0..4)
-                            .filter(|&k| under_head(joints[j[k] as usize]))
+                            // Unweighted slots may name any joint (the loader allows it).
+                            .filter(|&k| w[k] > 0.0 && under_head(joints[j[k] as usize]))
                             .map(|k| w[k])
                             .sum();
                         head_weight > 0.5

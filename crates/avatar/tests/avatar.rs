@@ -447,6 +447,45 @@ fn vrm_look_expressions_take_the_gaze_from_the_eye_bones_and_arkit_eye_looks_fol
 }
 
 #[test]
+fn broken_files_are_errors_not_panics() {
+    let edited = |edit: &dyn Fn(&mut serde_json::Value)| {
+        let mut doc: serde_json::Value = serde_json::from_slice(&common::tiny_gltf()).unwrap();
+        edit(&mut doc);
+        Avatar::load(&serde_json::to_vec(&doc).unwrap(), &HashMap::new())
+    };
+    let error = |edit: &dyn Fn(&mut serde_json::Value)| match edited(edit) {
+        Ok(_) => panic!("loaded"),
+        Err(e) => e.to_string(),
+    };
+    // A sparse accessor (no data of its own) declaring half a billion elements.
+    let e = error(&|d| d["accessors"][5]["count"] = 500_000_000.into());
+    assert!(
+        e.contains("accessor 5: declares 500000000 elements without their data"),
+        "{e}"
+    );
+    // An accessor whose count runs far past its buffer view (and past usize on wasm32).
+    let e = error(&|d| d["accessors"][0]["count"] = 3_000_000_000u64.into());
+    assert!(
+        e.contains("accessor 0: its data runs past the buffer view"),
+        "{e}"
+    );
+    // A morph target with fewer deltas than the primitive has vertices.
+    let e = error(&|d| d["accessors"][5]["count"] = 2.into());
+    assert!(
+        e.contains("morph target 0 POSITION has 2 elements, POSITION has 3"),
+        "{e}"
+    );
+
+    // An unweighted joint slot may name a joint the skin does not have: it loads, and the
+    // head framing ignores it.
+    let mut avatar = edited(&|_| {}).unwrap();
+    avatar.meshes[0].primitives[0].joints[0][3] = 200;
+    let head = avatar.node_by_name("Head");
+    let placement = Mat4::IDENTITY;
+    assert!(kamen_avatar::head_bounds(&avatar, head, placement).is_some());
+}
+
+#[test]
 fn valid_meshopt_avatar_names_the_missing_extension() {
     let err = load_file(&kamen_testdata::avatar_path("valid_white_m_1_casual.glb")).unwrap_err();
     let text = err.to_string();

@@ -95,6 +95,14 @@ fn kamen_config_errors_name_the_problem() {
         r#"{"kamen_config": 1, "morphs": [{"target": "x", "from": "shapes.jawOpn"}]}"#,
         "`shapes.jawOpn` is not an ARKit blendshape",
     );
+    bad(
+        r#"{"kamen_config": 1, "bones": [{"node": "Head", "from": "head.yaw", "axis": "y", "min": 0.5, "max": -0.5}]}"#,
+        "bones[0] (Head): min 0.5 is above max -0.5",
+    );
+    bad(
+        r#"{"bones": {"bone_head": "Head"}, "scale_factor": 0}"#,
+        "scale_factor must be a positive number, got 0",
+    );
     bad(r#"{"kamen_config": 1, "bonez": []}"#, "bonez");
     bad(r#"[1, 2]"#, "neither");
 }
