@@ -22,17 +22,43 @@ use crate::layout::{self, Subject};
 use crate::net::Connection;
 use crate::params::{self, AvatarSpec, Background, Feed, PageParams};
 
-/// Where an avatar comes from.
+/// Where an avatar comes from, and the feed it follows.
+#[derive(Clone)]
 enum Source {
     Url(AvatarSpec),
     File(web_sys::File, Feed),
 }
 
-/// A finished load, picked up by the frame loop.
+impl Source {
+    /// The URL or file name.
+    fn label(&self) -> String {
+        match self {
+            Source::Url(spec) => spec.url.clone(),
+            Source::File(file, _) => file.name(),
+        }
+    }
+
+    fn feed(&self) -> &Feed {
+        match self {
+            Source::Url(spec) => &spec.feed,
+            Source::File(_, feed) => feed,
+        }
+    }
+
+    fn set_feed(&mut self, to: Feed) {
+        match self {
+            Source::Url(spec) => spec.feed = to,
+            Source::File(_, feed) => *feed = to,
+        }
+    }
+}
+
+/// A finished load, picked up by the frame loop: what was loaded (the relay's first avatar
+/// once resolved), the avatar and its mapping.
 struct Loaded {
     slot: usize,
     generation: u32,
-    result: Result<(String, Feed, Avatar, Rig), String>,
+    result: Result<(Source, Avatar, Rig), String>,
 }
 
 /// The relay's `/api/avatars`, or why it could not be read.
@@ -60,8 +86,8 @@ struct Stats {
 }
 
 struct Slot {
-    spec_url: String,
-    feed: Feed,
+    /// Kept to show the avatar again (the panel's "add") and to follow another feed.
+    source: Source,
     avatar: Option<GpuAvatar>,
     error: Option<String>,
     loading: bool,
@@ -172,28 +198,19 @@ fn create_context(
     Ok((context, renderer, antialias))
 }
 
-async fn load_avatar(source: Source) -> Result<(String, Feed, Avatar, Rig), String> {
-    let (label, feed, bytes, base, config_url, optional_config) = match source {
-        Source::File(file, feed) => {
-            let bytes = dom::file_bytes(&file).await?;
-            (file.name(), feed, bytes, None, None, false)
-        }
+async fn load_avatar(source: Source) -> Result<(Source, Avatar, Rig), String> {
+    let label = source.label();
+    let (bytes, base, config_url, optional_config) = match &source {
+        Source::File(file, _) => (dom::file_bytes(file).await?, None, None, false),
         Source::Url(spec) => {
             let is_default = spec.url == params::DEFAULT_AVATAR;
             let bytes = dom::fetch_bytes(&spec.url).await?;
-            let (config, optional) = match spec.config {
+            let (config, optional) = match spec.config.clone() {
                 Some(c) => (Some(c), false),
                 None if is_default => (Some(params::DEFAULT_CONFIG.to_string()), true),
                 None => (None, false),
             };
-            (
-                spec.url.clone(),
-                spec.feed,
-                bytes,
-                Some(spec.url),
-                config,
-                optional,
-            )
+            (bytes, Some(spec.url.clone()), config, optional)
         }
     };
     let mut resources = HashMap::new();
@@ -220,7 +237,7 @@ async fn load_avatar(source: Source) -> Result<(String, Feed, Avatar, Rig), Stri
         None => None,
     };
     let rig = Rig::new(&avatar, config.as_ref()).map_err(|e| format!("{label}: {e}"))?;
-    Ok((label, feed, avatar, rig))
+    Ok((source, avatar, rig))
 }
 
 impl App {
@@ -330,15 +347,8 @@ impl App {
         self.generation += 1;
         self.slots = sources
             .iter()
-            .map(|s| Slot {
-                spec_url: match s {
-                    Source::Url(spec) => spec.url.clone(),
-                    Source::File(f, _) => f.name(),
-                },
-                feed: match s {
-                    Source::Url(spec) => spec.feed.clone(),
-                    Source::File(_, feed) => feed.clone(),
-                },
+            .map(|source| Slot {
+                source: source.clone(),
                 avatar: None,
                 error: None,
                 loading: true,
@@ -361,7 +371,7 @@ impl App {
 
     /// One connection per feed some avatar follows.
     fn sync_connections(&mut self) {
-        let mut wanted: Vec<Feed> = self.slots.iter().map(|s| s.feed.clone()).collect();
+        let mut wanted: Vec<Feed> = self.slots.iter().map(|s| s.source.feed().clone()).collect();
         wanted.sort();
         wanted.dedup();
         self.connections.retain(|c| wanted.contains(&c.feed));
@@ -383,15 +393,18 @@ impl App {
             };
             slot.loading = false;
             match load.result {
-                Ok((url, feed, avatar, rig)) => {
-                    let mut gpu = GpuAvatar::new(&self.context, url, feed, avatar, rig);
+                Ok((mut source, avatar, rig)) => {
+                    // The feed may have changed while it loaded: the slot's is the current one.
+                    source.set_feed(slot.source.feed().clone());
+                    let mut gpu = GpuAvatar::new(&self.context, avatar, rig);
+                    slot.source = source;
                     gpu.timeline.smoothing = self.params.smoothing;
                     slot.avatar = Some(gpu);
                     self.relayout = true;
                 }
                 Err(e) => {
                     let missing_default = self.params.default_avatar
-                        && slot.spec_url == params::DEFAULT_AVATAR
+                        && slot.source.label() == params::DEFAULT_AVATAR
                         && e.contains("HTTP 404");
                     if missing_default {
                         self.show_first_catalog_avatar();
@@ -410,8 +423,11 @@ impl App {
         let generation = self.generation;
         let feed = self.params.default_feed();
         self.slots = vec![Slot {
-            spec_url: "(first avatar of /api/avatars)".into(),
-            feed: feed.clone(),
+            source: Source::Url(AvatarSpec {
+                url: "(first avatar of /api/avatars)".into(),
+                feed: feed.clone(),
+                config: None,
+            }),
             avatar: None,
             error: None,
             loading: true,
@@ -551,7 +567,17 @@ impl App {
         let mut parts = Vec::new();
         for c in &self.connections {
             let link = c.link.borrow();
-            if !link.connected {
+            let to = match &c.feed {
+                Feed::Channel(channel) => format!("the relay (channel {channel})"),
+                Feed::Url(url) => url.clone(),
+            };
+            if link.gave_up() {
+                let why = link
+                    .last_close
+                    .as_deref()
+                    .unwrap_or("refused by the browser");
+                parts.push(format!("Cannot connect to {to}: {why}"));
+            } else if !link.connected {
                 let retry = link
                     .retry_at_ms
                     .map(|t| {
@@ -561,10 +587,6 @@ impl App {
                         )
                     })
                     .unwrap_or_else(|| " — connecting…".into());
-                let to = match &c.feed {
-                    Feed::Channel(channel) => format!("the relay (channel {channel})"),
-                    Feed::Url(url) => url.clone(),
-                };
                 if link.ever_connected {
                     parts.push(format!(
                         "Connection to {to} lost{retry}; the avatar holds its last pose."
@@ -607,7 +629,11 @@ impl App {
                         (_, Some(_), _) => "error (see message)".into(),
                         _ => "loading…".into(),
                     };
-                    ui.label(format!("{} @{}", short(&s.spec_url), s.feed.name()));
+                    ui.label(format!(
+                        "{} @{}",
+                        short(&s.source.label()),
+                        s.source.feed().name()
+                    ));
                     ui.small(status);
                 }
                 ui.collapsing("Relay's avatars", |ui| match &*self.catalog.borrow() {
@@ -714,17 +740,11 @@ impl App {
                         feed: self.params.default_feed(),
                         config: entry.config(),
                     };
+                    // Adding shows the current avatars again as they were given (config, dropped
+                    // file, feed and all).
                     let mut sources: Vec<Source> = Vec::new();
                     if add {
-                        sources.extend(self.slots.iter().filter_map(|s| {
-                            s.avatar.as_ref().map(|a| {
-                                Source::Url(AvatarSpec {
-                                    url: a.url.clone(),
-                                    feed: a.feed.clone(),
-                                    config: None,
-                                })
-                            })
-                        }));
+                        sources.extend(self.slots.iter().map(|s| s.source.clone()));
                     }
                     sources.push(Source::Url(spec));
                     self.show(sources);
@@ -738,9 +758,12 @@ impl App {
                         self.params.ws = None;
                         let feed = self.params.default_feed();
                         for s in &mut self.slots {
-                            s.feed = feed.clone();
+                            s.source.set_feed(feed.clone());
                             if let Some(a) = &mut s.avatar {
-                                a.feed = feed.clone();
+                                // Another sender: its clock, pacing and groups start afresh.
+                                let smoothing = a.timeline.smoothing;
+                                a.timeline = kamen_avatar::Timeline::default();
+                                a.timeline.smoothing = smoothing;
                             }
                         }
                         self.sync_connections();
@@ -923,8 +946,8 @@ impl App {
         let avatars = js_sys::Array::new();
         for slot in &self.slots {
             let o = js_sys::Object::new();
-            set(&o, "url", slot.spec_url.as_str().into());
-            let (channel, ws) = match &slot.feed {
+            set(&o, "url", slot.source.label().into());
+            let (channel, ws) = match slot.source.feed() {
                 Feed::Channel(c) => (JsValue::from(c.as_str()), JsValue::NULL),
                 Feed::Url(u) => (JsValue::NULL, JsValue::from(u.as_str())),
             };
@@ -1011,9 +1034,11 @@ fn deliver(
     now_us: u64,
     push: impl Fn(&mut kamen_avatar::Timeline),
 ) {
-    let avatars = slots.iter_mut().filter_map(|s| s.avatar.as_mut());
-    for (i, a) in avatars.enumerate() {
-        if &a.feed == feed {
+    let avatars = slots
+        .iter_mut()
+        .filter_map(|s| Some((s.source.feed(), s.avatar.as_mut()?)));
+    for (i, (follows, a)) in avatars.enumerate() {
+        if follows == feed {
             push(&mut a.timeline);
             if trace::enabled() {
                 let mut entry = a.trace_entry(seq, t_us, now_us);

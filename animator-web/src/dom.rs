@@ -28,7 +28,7 @@ pub fn epoch_us() -> u64 {
     (js_sys::Date::now() * 1000.0) as u64
 }
 
-fn js_error(e: JsValue) -> String {
+pub fn js_error(e: JsValue) -> String {
     e.as_string()
         .or_else(|| {
             e.dyn_ref::<js_sys::Error>()

@@ -1,13 +1,12 @@
 //! GPU side of an avatar: a three-d `Geometry` that skins in its vertex shader (joint matrices
-//! in a float texture) over CPU-morphed vertices, and three-d's PBR material.
+//! in a float texture) over CPU-morphed vertices, drawn with the avatar's materials.
 
 use glam::{Mat4 as GMat4, Vec3 as GVec3};
-use kamen_avatar::load::{AlphaMode, Image, Material as AvatarMaterial};
 use kamen_avatar::skeleton::Bounds;
 use kamen_avatar::{Avatar, Morpher, Pose, Rig, Timeline, joint_matrices, world_matrices};
 use three_d::*;
 
-use crate::params::Feed;
+use crate::surface::Surface;
 
 fn v3(v: GVec3) -> Vec3 {
     vec3(v.x, v.y, v.z)
@@ -175,59 +174,6 @@ impl Geometry for SkinnedGeometry {
     }
 }
 
-fn srgb_u8(linear: f32) -> u8 {
-    let l = linear.clamp(0.0, 1.0);
-    let s = if l <= 0.003_130_8 {
-        l * 12.92
-    } else {
-        1.055 * l.powf(1.0 / 2.4) - 0.055
-    };
-    (s * 255.0).round() as u8
-}
-
-fn material(context: &Context, m: &AvatarMaterial, images: &[Image]) -> PhysicalMaterial {
-    let [r, g, b, a] = m.base_color;
-    let albedo_texture = m.base_color_image.map(|i| {
-        let image = &images[i];
-        CpuTexture {
-            data: TextureData::RgbaU8(
-                image
-                    .rgba
-                    .chunks_exact(4)
-                    .map(|c| [c[0], c[1], c[2], c[3]])
-                    .collect(),
-            ),
-            width: image.width,
-            height: image.height,
-            ..Default::default()
-        }
-    });
-    let cpu = CpuMaterial {
-        name: m.name.clone(),
-        albedo: Srgba::new(
-            srgb_u8(r),
-            srgb_u8(g),
-            srgb_u8(b),
-            (a * 255.0).round() as u8,
-        ),
-        albedo_texture,
-        metallic: 0.0,
-        roughness: 0.6,
-        ..Default::default()
-    };
-    let mut material = if m.alpha_mode == AlphaMode::Blend {
-        PhysicalMaterial::new_transparent(context, &cpu)
-    } else {
-        PhysicalMaterial::new_opaque(context, &cpu)
-    };
-    material.render_states.cull = if m.double_sided {
-        Cull::None
-    } else {
-        Cull::Back
-    };
-    material
-}
-
 struct Draw {
     node: usize,
     mesh: usize,
@@ -239,8 +185,6 @@ struct Draw {
 
 /// An avatar on the GPU with its mapping, pose and jitter buffer.
 pub struct GpuAvatar {
-    pub url: String,
-    pub feed: Feed,
     pub avatar: Avatar,
     pub rig: Rig,
     pub pose: Pose,
@@ -250,29 +194,21 @@ pub struct GpuAvatar {
     /// Head bounds at rest without placement (for framing).
     pub rest_head: Bounds,
     draws: Vec<Draw>,
-    materials: Vec<PhysicalMaterial>,
-    fallback_material: PhysicalMaterial,
+    materials: Vec<Surface>,
+    fallback_material: Surface,
     /// Nodes and morph targets the mapping drives (what the test hook reports).
     pub driven_nodes: Vec<usize>,
     pub driven_targets: Vec<(usize, usize)>,
 }
 
 impl GpuAvatar {
-    pub fn new(context: &Context, url: String, feed: Feed, avatar: Avatar, rig: Rig) -> Self {
+    pub fn new(context: &Context, avatar: Avatar, rig: Rig) -> Self {
         let materials = avatar
             .materials
             .iter()
-            .map(|m| material(context, m, &avatar.images))
+            .map(|m| Surface::new(context, m, &avatar.images))
             .collect();
-        let fallback_material = PhysicalMaterial::new_opaque(
-            context,
-            &CpuMaterial {
-                albedo: Srgba::new(200, 200, 200, 255),
-                roughness: 0.6,
-                metallic: 0.0,
-                ..Default::default()
-            },
-        );
+        let fallback_material = Surface::fallback(context);
         let mut draws = Vec::new();
         for node in avatar.mesh_nodes() {
             let mesh = avatar.nodes[node].mesh.expect("a mesh node");
@@ -310,8 +246,6 @@ impl GpuAvatar {
         let pose = Pose::rest(&avatar);
         let world = world_matrices(&avatar, &pose.rotations, GMat4::IDENTITY);
         GpuAvatar {
-            url,
-            feed,
             avatar,
             rig,
             pose,
@@ -357,8 +291,9 @@ impl GpuAvatar {
                     .materials
                     .get(draw.material)
                     .unwrap_or(&self.fallback_material);
-                if material.is_transparent == transparent {
-                    draw.geometry.render_with_material(material, camera, lights);
+                if material.transparent == transparent {
+                    draw.geometry
+                        .render_with_material(material.material(), camera, lights);
                 }
             }
         }

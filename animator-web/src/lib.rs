@@ -14,6 +14,8 @@ mod dom;
 mod gpu;
 #[cfg(target_arch = "wasm32")]
 mod net;
+#[cfg(target_arch = "wasm32")]
+mod surface;
 
 #[cfg(target_arch = "wasm32")]
 mod web {

@@ -34,6 +34,13 @@ pub struct Link {
     handlers: Vec<Box<dyn std::any::Any>>,
 }
 
+impl Link {
+    /// Whether no more attempts are made (the browser refused the URL).
+    pub fn gave_up(&self) -> bool {
+        self.closed_for_good
+    }
+}
+
 /// A subscription to one feed.
 pub struct Connection {
     pub feed: Feed,
@@ -87,8 +94,14 @@ impl Drop for Connection {
         let mut link = self.link.borrow_mut();
         link.closed_for_good = true;
         if let Some(socket) = link.socket.take() {
+            socket.set_onopen(None);
+            socket.set_onmessage(None);
+            socket.set_onclose(None);
             let _ = socket.close();
         }
+        // The handlers hold the link: dropping them breaks the cycle (this runs from the frame
+        // loop, never inside one of them).
+        link.handlers.clear();
     }
 }
 
@@ -96,10 +109,11 @@ fn connect(link: &Rc<RefCell<Link>>, url: String) {
     let socket = match WebSocket::new(&url) {
         Ok(s) => s,
         Err(e) => {
+            // The browser refused to create it (a malformed URL, ws:// from an https page, a
+            // forbidden port): retrying cannot help.
             let mut l = link.borrow_mut();
-            l.last_close = Some(format!("cannot open {url}: {e:?}"));
-            drop(l);
-            schedule_retry(link, url);
+            l.last_close = Some(format!("cannot open {url}: {}", dom::js_error(e)));
+            l.closed_for_good = true;
             return;
         }
     };

@@ -5,6 +5,7 @@
 import assert from 'node:assert/strict';
 import { copyFileSync, readdirSync, writeFileSync } from 'node:fs';
 import path from 'node:path';
+import { crc32, deflateSync } from 'node:zlib';
 import { after, before, describe, test } from 'node:test';
 
 import {
@@ -82,6 +83,51 @@ describe('avatars load and render', () => {
       }
     });
   }
+
+  test('unlit MASK materials cut out and KHR_texture_transform moves the texture', async () => {
+    // Two quads built here: the left half of their texture opaque red, the right half green
+    // with alpha 0. Unlit: pure red. MASK: the green half is discarded (the canvas stays clear
+    // there: the page's background is CSS).
+    // The second scales u by 0.5 (KHR_texture_transform), so it reads the red half only.
+    const dir = tempDir('kamen-quads-');
+    writeFileSync(path.join(dir, 'quad.gltf'), quadGltf(null));
+    writeFileSync(path.join(dir, 'quad_transform.gltf'), quadGltf({ scale: [0.5, 1] }));
+    const own = await startRelay({ configsDir: configs, args: ['--avatars', dir] });
+    try {
+      const colours = async (name) => {
+        const page = await openAnimator(browser, own, `avatar=/avatars/${name}&gui=0&background=transparent`);
+        try {
+          const k = await hook(page);
+          assert.deepEqual(k.errors, [], page.logs.join('\n'));
+          await settle(page);
+          await snapshot(page, 'quad');
+          return await page.evaluate(() => {
+            const d = window.__snaps.quad;
+            const n = { red: 0, green: 0, clear: 0, other: 0 };
+            for (let i = 0; i < d.length; i += 4) {
+              const [r, g, b, a] = [d[i], d[i + 1], d[i + 2], d[i + 3]];
+              if (a < 10) n.clear += 1;
+              else if (r > 230 && g < 30 && b < 30) n.red += 1;
+              else if (g > 150 && r < 100) n.green += 1;
+              else n.other += 1;
+            }
+            return n;
+          });
+        } finally {
+          await page.close();
+        }
+      };
+      const plain = await colours('quad.gltf');
+      const moved = await colours('quad_transform.gltf');
+      assert.ok(plain.green < plain.red * 0.01, `the alpha-0 half is discarded: ${JSON.stringify(plain)}`);
+      assert.ok(plain.red > 1000 && plain.clear > plain.red, `half a quad of pure red: ${JSON.stringify(plain)}`);
+      assert.ok(moved.red > plain.red * 1.7, `the whole quad reads red: ${JSON.stringify(moved)} vs ${JSON.stringify(plain)}`);
+      assert.ok(moved.green < moved.red * 0.01, JSON.stringify(moved));
+    } finally {
+      await own.stop();
+      removeDir(dir);
+    }
+  });
 
   test('the original VALID file names the unsupported extension on the page', async () => {
     const page = await openAnimator(browser, relay, `avatar=/avatars/valid_white_m_1_casual.glb&gui=0&${BG}`);
@@ -455,3 +501,66 @@ test('8 avatars at once render, each with its own head', async () => {
     await page.close();
   }
 });
+
+/** A PNG of RGBA rows (8 bits per channel), for textures made by the tests. */
+function png(width, height, rgba) {
+  const chunk = (type, data) => {
+    const body = Buffer.concat([Buffer.from(type, 'ascii'), data]);
+    const out = Buffer.alloc(body.length + 8);
+    out.writeUInt32BE(data.length, 0);
+    body.copy(out, 4);
+    out.writeUInt32BE(crc32(body), body.length + 4);
+    return out;
+  };
+  const header = Buffer.alloc(13);
+  header.writeUInt32BE(width, 0);
+  header.writeUInt32BE(height, 4);
+  header.set([8, 6, 0, 0, 0], 8); // 8 bits, RGBA
+  const rows = [];
+  for (let y = 0; y < height; y += 1) {
+    rows.push(Buffer.from([0]), Buffer.from(rgba.subarray(y * width * 4, (y + 1) * width * 4)));
+  }
+  return Buffer.concat([Buffer.from([137, 80, 78, 71, 13, 10, 26, 10]), chunk('IHDR', header),
+    chunk('IDAT', deflateSync(Buffer.concat(rows))), chunk('IEND', Buffer.alloc(0))]);
+}
+
+/**
+ * A 1 × 1 quad facing the camera, unlit, alpha MASK (cutoff 0.5), textured with 8 × 1 texels:
+ * four opaque red, four green with alpha 0; `transform` is its KHR_texture_transform.
+ */
+function quadGltf(transform) {
+  const texels = new Uint8Array(8 * 4);
+  for (let i = 0; i < 8; i += 1) texels.set(i < 4 ? [255, 0, 0, 255] : [0, 255, 0, 0], i * 4);
+  const positions = new Float32Array([-0.5, -0.5, 0, 0.5, -0.5, 0, 0.5, 0.5, 0, -0.5, 0.5, 0]);
+  const uvs = new Float32Array([0, 1, 1, 1, 1, 0, 0, 0]);
+  const indices = new Uint16Array([0, 1, 2, 0, 2, 3, 0]);
+  const bytes = Buffer.concat([positions, uvs, indices].map((a) => Buffer.from(a.buffer)));
+  const texture = { index: 0 };
+  if (transform) texture.extensions = { KHR_texture_transform: transform };
+  return JSON.stringify({
+    asset: { version: '2.0' },
+    extensionsUsed: ['KHR_materials_unlit', 'KHR_texture_transform'],
+    scene: 0,
+    scenes: [{ nodes: [0] }],
+    nodes: [{ name: 'Quad', mesh: 0 }],
+    meshes: [{ primitives: [{ attributes: { POSITION: 0, TEXCOORD_0: 1 }, indices: 2, material: 0 }] }],
+    materials: [{
+      pbrMetallicRoughness: { baseColorTexture: texture },
+      alphaMode: 'MASK', alphaCutoff: 0.5, doubleSided: true,
+      extensions: { KHR_materials_unlit: {} },
+    }],
+    textures: [{ source: 0 }],
+    images: [{ uri: `data:image/png;base64,${png(8, 1, texels).toString('base64')}` }],
+    buffers: [{ byteLength: bytes.length, uri: `data:application/octet-stream;base64,${bytes.toString('base64')}` }],
+    bufferViews: [
+      { buffer: 0, byteOffset: 0, byteLength: 48 },
+      { buffer: 0, byteOffset: 48, byteLength: 32 },
+      { buffer: 0, byteOffset: 80, byteLength: 14 },
+    ],
+    accessors: [
+      { bufferView: 0, componentType: 5126, count: 4, type: 'VEC3', min: [-0.5, -0.5, 0], max: [0.5, 0.5, 0] },
+      { bufferView: 1, componentType: 5126, count: 4, type: 'VEC2' },
+      { bufferView: 2, componentType: 5123, count: 6, type: 'SCALAR' },
+    ],
+  });
+}

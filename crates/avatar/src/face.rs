@@ -343,9 +343,12 @@ impl Default for Timeline {
 impl Timeline {
     /// Adds a received frame; `now_us` is the local receive time.
     pub fn push(&mut self, frame: &FaceFrame, now_us: u64) {
+        // A late frame changes nothing, not even the newest face.
+        if !self.admit(frame.t_us) {
+            return;
+        }
         self.face.update(frame);
-        let face = self.face.clone();
-        self.push_face(frame.t_us, frame.seq, face, now_us);
+        self.store(frame.t_us, frame.seq, now_us);
     }
 
     /// The face as of the newest received frame (what the pose converges to).
@@ -355,34 +358,45 @@ impl Timeline {
 
     /// Adds a thesis message (no timestamp: its arrival time stands for the capture time).
     pub fn push_thesis(&mut self, legacy: &Legacy, seq: u64, now_us: u64) {
+        // Arrival times have millisecond resolution: messages within one stay in order.
+        let t_us = self
+            .frames
+            .back()
+            .map_or(now_us, |newest| now_us.max(newest.t_us + 1));
+        self.admit(t_us);
         self.face.legacy = *legacy;
         self.face.has_legacy = true;
-        let face = self.face.clone();
-        self.push_face(now_us, seq, face, now_us);
+        self.store(t_us, seq, now_us);
     }
 
-    fn push_face(&mut self, t_us: u64, seq: u64, face: Face, now_us: u64) {
-        if let Some(newest) = self.frames.back() {
-            if t_us <= newest.t_us {
-                // A restarted or reordered source: start over from this frame.
-                if t_us + 1_000_000 < newest.t_us || t_us == newest.t_us {
-                    self.frames.clear();
-                    self.offsets.clear();
-                } else {
-                    return;
-                }
-            } else {
-                let dt = (t_us - newest.t_us) as f64;
-                self.interval_us = Some(match self.interval_us {
-                    Some(i) => i + (dt.min(MAX_DELAY_US) - i) * 0.1,
-                    None => dt.min(MAX_DELAY_US),
-                });
-            }
+    /// Whether a frame captured at `t_us` goes on the timeline: a newer one does, a repeated
+    /// or far older one restarts it (a restarted source), a slightly older one is late.
+    fn admit(&mut self, t_us: u64) -> bool {
+        let Some(newest) = self.frames.back() else {
+            return true;
+        };
+        if t_us > newest.t_us {
+            let dt = (t_us - newest.t_us) as f64;
+            self.interval_us = Some(match self.interval_us {
+                Some(i) => i + (dt.min(MAX_DELAY_US) - i) * 0.1,
+                None => dt.min(MAX_DELAY_US),
+            });
+            return true;
         }
+        if t_us + 1_000_000 < newest.t_us || t_us == newest.t_us {
+            self.frames.clear();
+            self.offsets.clear();
+            return true;
+        }
+        false
+    }
+
+    fn store(&mut self, t_us: u64, seq: u64, now_us: u64) {
         self.offsets.push_back(now_us as i64 - t_us as i64);
         if self.offsets.len() > OFFSET_WINDOW {
             self.offsets.pop_front();
         }
+        let face = self.face.clone();
         self.frames.push_back(Keyframe { t_us, seq, face });
     }
 

@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 
 use base64::Engine as _;
-use glam::{Mat4, Quat, Vec3};
+use glam::{Mat3, Mat4, Quat, Vec2, Vec3};
 use gltf::mesh::Mode;
 use serde_json::Value;
 
@@ -91,6 +91,11 @@ pub struct Material {
     pub base_color: [f32; 4],
     /// Index into [`Avatar::images`].
     pub base_color_image: Option<usize>,
+    /// `KHR_texture_transform` of the base colour texture, on glTF's UV coordinates
+    /// (`T · R · S`, identity without the extension).
+    pub base_color_transform: Mat3,
+    /// The `TEXCOORD_n` set the base colour texture reads.
+    pub base_color_uv_set: u32,
     pub double_sided: bool,
     pub alpha_mode: AlphaMode,
     pub alpha_cutoff: f32,
@@ -270,6 +275,19 @@ impl Avatar {
         let mut materials = Vec::new();
         for material in gltf.materials() {
             let pbr = material.pbr_metallic_roughness();
+            let (base_color_transform, base_color_uv_set) =
+                pbr.base_color_texture()
+                    .map_or((Mat3::IDENTITY, 0), |info| {
+                        let transform = info.texture_transform();
+                        let uv_set = transform
+                            .as_ref()
+                            .and_then(|t| t.tex_coord())
+                            .unwrap_or(info.tex_coord());
+                        (
+                            transform.map_or(Mat3::IDENTITY, |t| uv_transform(&t)),
+                            uv_set,
+                        )
+                    });
             let base_color_image = match pbr.base_color_texture() {
                 Some(info) => {
                     let texture = info.texture();
@@ -303,6 +321,8 @@ impl Avatar {
                 name: material.name().unwrap_or("").to_string(),
                 base_color: pbr.base_color_factor(),
                 base_color_image,
+                base_color_transform,
+                base_color_uv_set,
                 double_sided: material.double_sided(),
                 alpha_mode: match material.alpha_mode() {
                     gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
@@ -316,7 +336,7 @@ impl Avatar {
 
         let meshes = gltf
             .meshes()
-            .map(|mesh| load_mesh(&mesh, &json, &buffers))
+            .map(|mesh| load_mesh(&mesh, &json, &buffers, &materials))
             .collect::<Result<Vec<_>, _>>()?;
 
         let skins = gltf
@@ -475,7 +495,20 @@ fn decode_image(
     })
 }
 
-fn load_mesh(mesh: &gltf::Mesh, json: &Value, buffers: &[Vec<u8>]) -> Result<Mesh, LoadError> {
+/// KHR_texture_transform's matrix: translation · rotation · scale, as its specification's GLSL.
+fn uv_transform(t: &gltf::texture::TextureTransform) -> Mat3 {
+    let (sin, cos) = t.rotation().sin_cos();
+    Mat3::from_translation(Vec2::from(t.offset()))
+        * Mat3::from_cols(Vec3::new(cos, sin, 0.0), Vec3::new(-sin, cos, 0.0), Vec3::Z)
+        * Mat3::from_scale(Vec2::from(t.scale()))
+}
+
+fn load_mesh(
+    mesh: &gltf::Mesh,
+    json: &Value,
+    buffers: &[Vec<u8>],
+    materials: &[Material],
+) -> Result<Mesh, LoadError> {
     let mut primitives = Vec::new();
     let mut target_count = 0;
     for primitive in mesh.primitives() {
@@ -509,7 +542,13 @@ fn load_mesh(mesh: &gltf::Mesh, json: &Value, buffers: &[Vec<u8>]) -> Result<Mes
                 .collect(),
             None => smooth_normals(&positions, &indices),
         };
-        let uvs = attribute(gltf::Semantic::TexCoords(0))
+        // The set the material's texture reads (TEXCOORD_0 unless it says otherwise).
+        let uv_set = primitive
+            .material()
+            .index()
+            .and_then(|m| materials.get(m))
+            .map_or(0, |m| m.base_color_uv_set);
+        let uvs = attribute(gltf::Semantic::TexCoords(uv_set))
             .map(|a| read_f32::<2>(&a, buffers))
             .transpose()?;
         let (joints, weights) = match (
@@ -538,7 +577,7 @@ fn load_mesh(mesh: &gltf::Mesh, json: &Value, buffers: &[Vec<u8>]) -> Result<Mes
         };
         for (name, len) in [
             ("NORMAL", normals.len()),
-            ("TEXCOORD_0", uvs.as_ref().map_or(n, Vec::len)),
+            ("TEXCOORD", uvs.as_ref().map_or(n, Vec::len)),
             ("JOINTS_0", if joints.is_empty() { n } else { joints.len() }),
             (
                 "WEIGHTS_0",

@@ -447,6 +447,63 @@ fn vrm_look_expressions_take_the_gaze_from_the_eye_bones_and_arkit_eye_looks_fol
 }
 
 #[test]
+fn texture_transform_and_uv_set_of_the_base_colour_texture() {
+    use base64::Engine as _;
+    let data_uri = |mime: &str, bytes: &[u8]| {
+        format!(
+            "data:{mime};base64,{}",
+            base64::engine::general_purpose::STANDARD.encode(bytes)
+        )
+    };
+    let mut png = Vec::new();
+    image::RgbaImage::from_pixel(2, 1, image::Rgba([255, 0, 0, 255]))
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .unwrap();
+    let set1: Vec<u8> = [0.0f32, 0.0, 1.0, 0.0, 0.5, 1.0]
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    let mut doc: serde_json::Value = serde_json::from_slice(&common::tiny_gltf()).unwrap();
+    doc["buffers"].as_array_mut().unwrap().push(
+        serde_json::json!({"byteLength": 24, "uri": data_uri("application/octet-stream", &set1)}),
+    );
+    let views = doc["bufferViews"].as_array_mut().unwrap();
+    views.push(serde_json::json!({"buffer": 1, "byteOffset": 0, "byteLength": 24}));
+    let view = views.len() - 1;
+    let accessors = doc["accessors"].as_array_mut().unwrap();
+    accessors.push(
+        serde_json::json!({"bufferView": view, "componentType": 5126, "count": 3, "type": "VEC2"}),
+    );
+    let accessor = accessors.len() - 1;
+    let primitive = &mut doc["meshes"][0]["primitives"][0];
+    primitive["attributes"]["TEXCOORD_1"] = accessor.into();
+    primitive["material"] = 0.into();
+    doc["images"] = serde_json::json!([{"uri": data_uri("image/png", &png)}]);
+    doc["textures"] = serde_json::json!([{"source": 0}]);
+    doc["materials"] = serde_json::json!([{"pbrMetallicRoughness": {"baseColorTexture": {
+        "index": 0,
+        "extensions": {"KHR_texture_transform":
+            {"offset": [0.5, 0.25], "rotation": std::f32::consts::FRAC_PI_2, "scale": [2.0, 3.0], "texCoord": 1}}
+    }}}]);
+    doc["extensionsUsed"] = serde_json::json!(["KHR_texture_transform"]);
+    let avatar = Avatar::load(&serde_json::to_vec(&doc).unwrap(), &HashMap::new()).unwrap();
+
+    let m = &avatar.materials[0];
+    assert_eq!(m.base_color_uv_set, 1);
+    // The specification's T · R · S on a point: (1, 0) → scaled (2, 0) → rotated a quarter turn
+    // (0, 2) → offset (0.5, 2.25).
+    let p = m.base_color_transform * Vec3::new(1.0, 0.0, 1.0);
+    assert!(
+        p.abs_diff_eq(Vec3::new(0.5, 2.25, 1.0), 1e-5),
+        "{p:?} {:?}",
+        m.base_color_transform
+    );
+    // The primitive reads TEXCOORD_1.
+    let uvs = avatar.meshes[0].primitives[0].uvs.as_ref().unwrap();
+    assert_eq!(uvs, &vec![[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]]);
+}
+
+#[test]
 fn broken_files_are_errors_not_panics() {
     let edited = |edit: &dyn Fn(&mut serde_json::Value)| {
         let mut doc: serde_json::Value = serde_json::from_slice(&common::tiny_gltf()).unwrap();

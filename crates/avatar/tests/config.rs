@@ -257,3 +257,38 @@ fn timeline_without_smoothing_shows_the_newest_frame_and_holds_without_face() {
     );
     assert_eq!(timeline.applied().unwrap().seq, 3);
 }
+
+#[test]
+fn a_late_frame_changes_nothing() {
+    let mut timeline = Timeline::default();
+    for i in 0..5u64 {
+        let t = 1_000_000 + i * 40_000;
+        timeline.push(&frame(i, t, i as f32 / 10.0), t + 2_000);
+    }
+    // Captured between frames 3 and 4, arriving after 4.
+    timeline.push(&frame(9, 1_140_000, 0.99), 1_170_000);
+    assert!((timeline.newest().mouth.open - 0.4).abs() < 1e-6);
+    let f = timeline.sample(5_000_000).unwrap();
+    assert!((f.mouth.open - 0.4).abs() < 1e-6, "{}", f.mouth.open);
+    assert_eq!(timeline.applied().unwrap().seq, 4);
+}
+
+#[test]
+fn thesis_messages_within_one_millisecond_keep_the_buffer() {
+    let mut timeline = Timeline::default();
+    let message = |gap: f32| Legacy {
+        gap,
+        ..Legacy::default()
+    };
+    // Every 40 ms, the last two in the same millisecond (arrival times are whole ms).
+    for (i, (at, gap)) in [(0, 0.0), (40_000, 0.1), (80_000, 0.2), (80_000, 0.3)]
+        .into_iter()
+        .enumerate()
+    {
+        timeline.push_thesis(&message(gap), i as u64, 1_000_000 + at);
+    }
+    // Interval ≈ 36 ms after the 1 µs step: sampling at 96 ms shows 60 ms, half-way between
+    // the 40 ms and 80 ms messages (had the buffer restarted, only the last would remain).
+    let f = timeline.sample(1_096_000).unwrap();
+    assert!((f.legacy.gap - 0.15).abs() < 0.01, "{}", f.legacy.gap);
+}
