@@ -13,6 +13,7 @@ use axum::extract::ws::Utf8Bytes;
 use kamen_protocol::Control;
 use tokio::sync::broadcast;
 use tokio_util::sync::CancellationToken;
+use tracing::info;
 
 use crate::metrics::Metrics;
 
@@ -53,6 +54,8 @@ struct ChannelState {
 
 struct PublisherSlot {
     id: u64,
+    /// The publisher's `?session=`: the same tracker reconnecting presents it again.
+    session: Option<String>,
     replaceable: bool,
     evicted: CancellationToken,
 }
@@ -118,17 +121,26 @@ impl Channels {
     }
 
     /// Takes the publisher slot of `name`. An existing publisher is replaced when it connected
-    /// as replaceable or `force` (the server's `--allow-takeover`) is set; otherwise [`Busy`].
+    /// as replaceable, `force` (the server's `--allow-takeover`) is set, or the newcomer presents
+    /// the same `session`: that is the same tracker reconnecting while its old connection hangs
+    /// (the network dropped, no FIN came). Otherwise [`Busy`].
     pub fn publish(
         self: &Arc<Self>,
         name: &str,
+        session: Option<&str>,
         replaceable: bool,
         force: bool,
     ) -> Result<Publisher, Busy> {
         let (channel, claimed) = self.with_channel(name, |channel, state| {
             if let Some(current) = &state.publisher {
-                if !(current.replaceable || force) {
+                let same_session = session.is_some() && current.session.as_deref() == session;
+                if !(current.replaceable || force || same_session) {
                     return Err(Busy);
+                }
+                if same_session {
+                    info!(
+                        "publisher on channel {name:?} reconnected: closing its stale connection"
+                    );
                 }
                 current.evicted.cancel();
             }
@@ -137,6 +149,7 @@ impl Channels {
             let evicted = CancellationToken::new();
             state.publisher = Some(PublisherSlot {
                 id,
+                session: session.map(str::to_owned),
                 replaceable,
                 evicted: evicted.clone(),
             });
@@ -230,14 +243,25 @@ impl Publisher {
         &self.channel.name
     }
 
-    /// Stores `text` as the latest frame and hands it to every subscriber.
-    pub fn send(&self, text: Utf8Bytes) {
+    /// Whether this publisher still holds the channel's slot (not replaced since).
+    fn owns(&self, state: &ChannelState) -> bool {
+        state.publisher.as_ref().is_some_and(|p| p.id == self.id)
+    }
+
+    /// Stores `text` as the latest frame and hands it to every subscriber. Returns false, sending
+    /// nothing, once another publisher took the channel over: a message the old one was still
+    /// handling when it was replaced must not interleave with the new one's frames.
+    pub fn send(&self, text: Utf8Bytes) -> bool {
         let mut state = self.channel.state.lock().expect("channel lock");
+        if !self.owns(&state) {
+            return false;
+        }
         state.latest = Some(text.clone());
         let _ = self.channel.tx.send(Relayed {
             text,
             control: None,
         });
+        true
     }
 }
 
@@ -245,7 +269,7 @@ impl Drop for Publisher {
     fn drop(&mut self) {
         let mut state = self.channel.state.lock().expect("channel lock");
         // After a takeover the slot belongs to the new publisher.
-        if state.publisher.as_ref().is_some_and(|p| p.id == self.id) {
+        if self.owns(&state) {
             state.publisher = None;
             self.channel.send_control(
                 Control::PublisherGone {
@@ -287,23 +311,55 @@ mod tests {
     #[test]
     fn one_publisher_unless_replaceable_or_forced() {
         let ch = channels();
-        let first = ch.publish("c", false, false).unwrap();
-        assert!(ch.publish("c", true, false).is_err());
-        let second = ch.publish("c", true, true).unwrap();
+        let first = ch.publish("c", None, false, false).unwrap();
+        assert!(ch.publish("c", None, true, false).is_err());
+        let second = ch.publish("c", None, true, true).unwrap();
         assert!(first.evicted.is_cancelled());
         // The evicted publisher leaving does not free the new one's slot.
         drop(first);
         assert!(second.channel.has_publisher());
-        let third = ch.publish("c", false, false).unwrap();
+        let third = ch.publish("c", None, false, false).unwrap();
         assert!(second.evicted.is_cancelled());
         drop((second, third));
         assert!(ch.snapshot().is_empty(), "unused channels are forgotten");
     }
 
     #[test]
+    fn only_the_same_session_replaces_a_publisher() {
+        let ch = channels();
+        let first = ch.publish("c", Some("s1"), false, false).unwrap();
+        assert!(ch.publish("c", Some("s2"), false, false).is_err());
+        assert!(ch.publish("c", None, false, false).is_err());
+        assert!(!first.evicted.is_cancelled(), "refusals leave it alone");
+        let again = ch.publish("c", Some("s1"), false, false).unwrap();
+        assert!(first.evicted.is_cancelled());
+        // Two publishers without a session are not the same one.
+        drop((first, again));
+        let _anonymous = ch.publish("c", None, false, false).unwrap();
+        assert!(ch.publish("c", None, false, false).is_err());
+    }
+
+    #[test]
+    fn a_replaced_publisher_can_no_longer_send() {
+        let ch = channels();
+        let old = ch.publish("c", None, true, false).unwrap();
+        let mut sub = ch.subscribe("c");
+        assert!(old.send("1".into()));
+        let new = ch.publish("c", None, false, false).unwrap();
+        assert!(!old.send("stale".into()), "refused once replaced");
+        assert!(new.send("2".into()));
+        let texts: Vec<String> = std::iter::from_fn(|| sub.rx.try_recv().ok())
+            .filter(|m| m.control.is_none())
+            .map(|m| m.text.to_string())
+            .collect();
+        assert_eq!(texts, ["1", "2"]);
+        assert_eq!(ch.subscribe("c").latest.as_deref(), Some("2"));
+    }
+
+    #[test]
     fn late_subscriber_gets_the_latest_frame_then_the_stream() {
         let ch = channels();
-        let publisher = ch.publish("c", false, false).unwrap();
+        let publisher = ch.publish("c", None, false, false).unwrap();
         publisher.send("1".into());
         publisher.send("2".into());
         let mut sub = ch.subscribe("c");

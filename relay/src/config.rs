@@ -167,6 +167,16 @@ impl Args {
         } else {
             self.avatars
         };
+        // A zero interval would panic in tokio, zero timeouts would close everything at once.
+        for (flag, duration) in [
+            ("--handshake-timeout", self.handshake_timeout),
+            ("--ping-interval", self.ping_interval),
+            ("--slow-subscriber-timeout", self.slow_subscriber_timeout),
+        ] {
+            if duration.is_zero() {
+                bail!("{flag} must be longer than 0");
+            }
+        }
         if self.idle_timeout <= self.ping_interval {
             bail!("--idle-timeout must be longer than --ping-interval");
         }
@@ -275,6 +285,15 @@ mod tests {
         assert!(parse(&["--allow-origin", "not an origin"]).is_err());
         assert!(parse(&["--ping-interval", "10s", "--idle-timeout", "5s"]).is_err());
         assert!(parse(&["--subscriber-queue", "0"]).is_err());
+        for flag in [
+            "--handshake-timeout",
+            "--ping-interval",
+            "--slow-subscriber-timeout",
+        ] {
+            let err = parse(&[flag, "0s"]).unwrap_err().to_string();
+            assert_eq!(err, format!("{flag} must be longer than 0"));
+        }
+        assert!(parse(&["--idle-timeout", "0ms"]).is_err());
         let s = parse(&[
             "--handshake-timeout",
             "250ms",

@@ -52,11 +52,12 @@ impl ConnectionLimiter {
             return Err(Refusal::Total);
         }
         if !ip.is_loopback() {
-            let n = open.per_ip.entry(ip).or_default();
-            if *n >= self.max_per_ip {
+            // Checked before inserting: a refused address must leave no entry behind (with
+            // `--max-connections-per-ip 0` every address is refused).
+            if open.per_ip.get(&ip).copied().unwrap_or(0) >= self.max_per_ip {
                 return Err(Refusal::PerIp);
             }
-            *n += 1;
+            *open.per_ip.entry(ip).or_default() += 1;
         }
         open.total += 1;
         Ok(ConnectionPermit {
@@ -156,6 +157,25 @@ mod tests {
         );
         drop(local);
         assert_eq!(limiter.open_connections(), 0);
+    }
+
+    #[test]
+    fn refused_addresses_leave_no_entry() {
+        // 0 per address: only this machine's own programs may connect.
+        let limiter = ConnectionLimiter::new(10, 0);
+        for last in 1..=200u8 {
+            let ip = IpAddr::from([10, 0, 0, last]);
+            assert_eq!(limiter.try_acquire(ip).unwrap_err(), Refusal::PerIp);
+        }
+        assert!(limiter.open.lock().unwrap().per_ip.is_empty());
+        let _local = limiter.try_acquire("127.0.0.1".parse().unwrap()).unwrap();
+
+        let limiter = ConnectionLimiter::new(10, 1);
+        let lan: IpAddr = "192.168.1.7".parse().unwrap();
+        let held = limiter.try_acquire(lan).unwrap();
+        assert!(limiter.try_acquire(lan).is_err());
+        drop(held);
+        assert!(limiter.open.lock().unwrap().per_ip.is_empty());
     }
 
     #[test]

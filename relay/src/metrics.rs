@@ -56,7 +56,7 @@ pub struct Metrics {
 
 /// Every `reason` label of `kamen_relay_rejected`: listed so that each series exists (at 0) from
 /// the start, as dashboards and alerts expect.
-const REJECTED: [&str; 15] = [
+const REJECTED: [&str; 16] = [
     // Refused before or at the websocket handshake.
     "connection_limit",
     "handshake_timeout",
@@ -66,6 +66,7 @@ const REJECTED: [&str; 15] = [
     "unauthorized",
     "subscriber_unauthorized",
     "publisher_busy",
+    "bad_session",
     // A publisher's message (`kamen_protocol::ProtocolError::reason`, plus the transport's).
     "too_large",
     "json",

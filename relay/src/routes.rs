@@ -54,6 +54,16 @@ pub fn router(app: AppState) -> Router {
 struct WsQuery {
     token: Option<String>,
     takeover: Option<String>,
+    /// A publisher's own id, the same across its reconnections.
+    session: Option<String>,
+}
+
+/// Session ids are short and URL-safe: 1 to 64 of `A-Z a-z 0-9 _ -`.
+fn valid_session(id: &str) -> bool {
+    (1..=64).contains(&id.len())
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
 
 /// The token from `Authorization: Bearer …`, else from `?token=`.
@@ -163,10 +173,19 @@ async fn publish(
             "publishing needs the relay's token (Authorization: Bearer … or ?token=)",
         );
     }
+    if query.session.as_deref().is_some_and(|s| !valid_session(s)) {
+        return refused(
+            &app,
+            StatusCode::BAD_REQUEST,
+            "bad_session",
+            "session ids are 1 to 64 of A-Z a-z 0-9 _ -",
+        );
+    }
     let replaceable = query
         .takeover
         .as_deref()
         .is_some_and(|t| matches!(t, "" | "1" | "true" | "yes"));
+    let session_id = query.session;
     let permit = Some(conn.permit);
     accept(
         app,
@@ -175,7 +194,11 @@ async fn publish(
         2 * MAX_MESSAGE_BYTES,
         move |socket, app| async move {
             let force = app.settings.allow_takeover;
-            match app.channels.publish(&channel, replaceable, force) {
+            let session_id = session_id.as_deref();
+            match app
+                .channels
+                .publish(&channel, session_id, replaceable, force)
+            {
                 Ok(publisher) => session::publisher(socket, app, publisher).await,
                 Err(_busy) => {
                     app.metrics.rejected("publisher_busy");
@@ -340,6 +363,7 @@ mod tests {
         let query = |t: Option<&str>| WsQuery {
             token: t.map(Into::into),
             takeover: None,
+            session: None,
         };
         assert_eq!(presented_token(&headers, &query(Some("q"))), Some("q"));
         headers.insert(header::AUTHORIZATION, HeaderValue::from_static("Bearer h"));
@@ -353,6 +377,16 @@ mod tests {
             Some("SECRET"),
         ] {
             assert!(!token_matches(wrong, "secret"), "{wrong:?}");
+        }
+    }
+
+    #[test]
+    fn session_ids_are_short_and_url_safe() {
+        for good in ["a", "0f3a9c_B-z", &"x".repeat(64)] {
+            assert!(valid_session(good), "{good}");
+        }
+        for bad in ["", &"x".repeat(65), "a b", "a/b", "a.b", "é", "a%20b"] {
+            assert!(!valid_session(bad), "{bad}");
         }
     }
 }

@@ -43,10 +43,12 @@ struct Keepalive {
     ping: Interval,
     last_seen: Instant,
     idle_timeout: Duration,
+    /// The `closed` reason when a ping cannot be written: the peer stopped reading.
+    stalled: &'static str,
 }
 
 impl Keepalive {
-    fn new(app: &AppState) -> Self {
+    fn new(app: &AppState, role: Role) -> Self {
         let limits = &app.settings.limits;
         let mut ping =
             tokio::time::interval_at(Instant::now() + limits.ping_interval, limits.ping_interval);
@@ -55,6 +57,13 @@ impl Keepalive {
             ping,
             last_seen: Instant::now(),
             idle_timeout: limits.idle_timeout,
+            // Subscribers and legacy clients are sent frames, and one that stops reading them is
+            // a slow subscriber (as `Outbox` counts it); a publisher is only sent pings, so one
+            // that takes none is as unresponsive as one that stays silent.
+            stalled: match role {
+                Role::Publisher => "idle_timeout",
+                Role::Subscriber | Role::Legacy => "slow_subscriber",
+            },
         }
     }
 
@@ -82,7 +91,7 @@ impl Keepalive {
             Ok(Ok(())) => None,
             Ok(Err(_)) => Some(End::PeerGone),
             Err(_) => {
-                app.metrics.closed("slow_subscriber");
+                app.metrics.closed(self.stalled);
                 Some(End::Abandon)
             }
         }
@@ -153,7 +162,7 @@ pub async fn publisher(mut ws: WebSocket, app: AppState, publisher: Publisher) {
     let _open = app.metrics.connected(Role::Publisher);
     let channel = publisher.channel_name().to_owned();
     info!("publisher connected to channel {channel:?}");
-    let mut keepalive = Keepalive::new(&app);
+    let mut keepalive = Keepalive::new(&app, Role::Publisher);
     let mut rate = RateLimiter::new(app.settings.limits.max_publish_rate);
     let mut rate_warned = false;
     // Made once: a `cancelled()` future registers with the token, shared by every session.
@@ -161,7 +170,9 @@ pub async fn publisher(mut ws: WebSocket, app: AppState, publisher: Publisher) {
     let evicted = publisher.evicted.clone().cancelled_owned();
     tokio::pin!(shutdown, evicted);
     let end = loop {
+        // In this order: once replaced, not one more message of this publisher is read.
         tokio::select! {
+            biased;
             _ = &mut shutdown => {
                 break End::Close(GOING_AWAY, "server shutting down".into());
             }
@@ -197,9 +208,11 @@ pub async fn publisher(mut ws: WebSocket, app: AppState, publisher: Publisher) {
                         }
                         match parse_frame(text.as_str()) {
                             // The publisher's own text goes out: no re-serialization.
+                            // Not sent when replaced meanwhile: `evicted` ends the loop next.
                             Ok(_) => {
-                                publisher.send(text);
-                                messages_in.inc();
+                                if publisher.send(text) {
+                                    messages_in.inc();
+                                }
                             }
                             Err(err) => {
                                 warn!("publisher on {channel:?} sent an invalid frame: {err}");
@@ -245,7 +258,7 @@ pub async fn subscriber(mut ws: WebSocket, app: AppState, mut sub: Subscriber) {
         return finish(ws, end).await;
     }
     let mut queue = Queue::new(app.settings.limits.subscriber_queue);
-    let mut keepalive = Keepalive::new(&app);
+    let mut keepalive = Keepalive::new(&app, Role::Subscriber);
     let shutdown = app.shutdown.cancelled();
     tokio::pin!(shutdown);
     let end = loop {
@@ -316,7 +329,7 @@ pub async fn legacy(mut ws: WebSocket, app: AppState) {
     let mut rx = app.legacy.subscribe();
     let mut queue = Queue::new(app.settings.limits.subscriber_queue);
     let mut outbox = Outbox::new(&app, Role::Legacy);
-    let mut keepalive = Keepalive::new(&app);
+    let mut keepalive = Keepalive::new(&app, Role::Legacy);
     let shutdown = app.shutdown.cancelled();
     tokio::pin!(shutdown);
     let end = loop {

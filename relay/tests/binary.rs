@@ -120,7 +120,7 @@ fn start_up_errors_are_one_clear_line_and_a_failure() {
     std::fs::write(&cert, one.cert.pem()).unwrap();
     std::fs::write(&other_key, two.signing_key.serialize_pem()).unwrap();
     let (cert, other_key) = (cert.to_str().unwrap(), other_key.to_str().unwrap());
-    let cases: [(&[&str], &str); 5] = [
+    let cases: [(&[&str], &str); 8] = [
         (
             &["--port", "0", "--tls-cert", cert, "--tls-key", other_key],
             "does not fit",
@@ -137,6 +137,18 @@ fn start_up_errors_are_one_clear_line_and_a_failure() {
         (
             &["--port", "0", "--token-file", missing],
             "cannot read token file",
+        ),
+        (
+            &["--port", "0", "--ping-interval", "0s"],
+            "--ping-interval must be longer than 0",
+        ),
+        (
+            &["--port", "0", "--slow-subscriber-timeout", "0ms"],
+            "--slow-subscriber-timeout must be longer than 0",
+        ),
+        (
+            &["--port", "0", "--handshake-timeout", "0s"],
+            "--handshake-timeout must be longer than 0",
         ),
     ];
     for (args, says) in cases {

@@ -154,6 +154,63 @@ async fn takeover_replaces_a_publisher_that_allowed_it() {
 }
 
 #[tokio::test]
+async fn a_publisher_reconnecting_with_its_session_replaces_its_stale_connection() {
+    let relay = start(&[]).await;
+    let addr = relay.local_addr();
+    let url = |query: &str| ws_url(addr, &format!("/ws/pub/rc?token={TOKEN}{query}"));
+    let (mut sub, _) = subscriber(&relay, "rc").await;
+    // A tracker whose network dropped: its connection stays open on the relay, silent.
+    let mut stale = connect(&url("&session=s1")).await.unwrap();
+    send(&mut stale, frame(1)).await;
+    assert!(next_text(&mut sub).await.contains("publisher_back"));
+    assert_eq!(seq_of(&next_text(&mut sub).await), 1);
+    // Another tracker, with another session or none, is still refused.
+    for other in ["&session=s2", ""] {
+        let mut ws = connect(&url(other)).await.unwrap();
+        let (code, reason, _) = close_frame(&mut ws).await;
+        assert_eq!(code, 1008, "{other:?}");
+        assert!(reason.contains("already has a publisher"), "{reason}");
+    }
+    // The same tracker reconnecting replaces its stale connection.
+    let mut again = connect(&url("&session=s1")).await.unwrap();
+    send(&mut again, frame(2)).await;
+    assert_eq!(
+        seq_of(&next_text(&mut sub).await),
+        2,
+        "no publisher_gone in between"
+    );
+    let (code, reason, _) = close_frame(&mut stale).await;
+    assert_eq!(
+        (code, reason.contains("replaced")),
+        (1008, true),
+        "{reason}"
+    );
+    send(&mut again, frame(3)).await;
+    assert_eq!(seq_of(&next_text(&mut sub).await), 3);
+    for (sample, value) in [
+        ("kamen_relay_rejected_total{reason=\"publisher_busy\"}", 2.0),
+        ("kamen_relay_closed_total{reason=\"taken_over\"}", 1.0),
+    ] {
+        assert_eq!(metric(&relay, sample).await, value, "{sample}");
+    }
+    wait_until("the stale connection to be gone", || async {
+        metric(&relay, "kamen_relay_connections{role=\"publisher\"}").await == 1.0
+    })
+    .await;
+    // A session id must be short and URL-safe.
+    let too_long = "x".repeat(65);
+    for bad in ["", "a%20b", "a/b", &too_long] {
+        let status = refused_status(connect(&url(&format!("&session={bad}"))).await);
+        assert_eq!(status, 400, "{bad:?}");
+    }
+    assert_eq!(
+        metric(&relay, "kamen_relay_rejected_total{reason=\"bad_session\"}").await,
+        4.0
+    );
+    relay.shutdown().await;
+}
+
+#[tokio::test]
 async fn invalid_messages_are_refused_counted_and_never_forwarded() {
     let relay = start(&[]).await;
     let valid = frame(7);
@@ -357,6 +414,44 @@ async fn a_subscriber_that_stops_reading_is_closed_after_the_timeout() {
     })
     .await;
     drop(stalled);
+    relay.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_publisher_that_stops_reading_is_counted_as_idle_not_as_a_slow_subscriber() {
+    let relay = start(&[
+        "--ping-interval",
+        "100ms",
+        "--idle-timeout",
+        "60s",
+        "--slow-subscriber-timeout",
+        "300ms",
+    ])
+    .await;
+    let path = format!("/ws/pub/deaf?token={TOKEN}");
+    let mut deaf = stalled_client(&relay, &path).await;
+    // The relay answers every ping with a pong; unread, they fill this socket until the relay's
+    // own pings cannot be written.
+    let ping = Message::Ping(vec![7; 125].into());
+    for _ in 0..2000 {
+        let mut sent = true;
+        for _ in 0..100 {
+            sent &= deaf.feed(ping.clone()).await.is_ok();
+        }
+        if !sent || deaf.flush().await.is_err() {
+            break;
+        }
+        if metric(&relay, "kamen_relay_closed_total{reason=\"idle_timeout\"}").await > 0.0 {
+            break;
+        }
+    }
+    wait_until("the deaf publisher to be closed", || async {
+        metric(&relay, "kamen_relay_connections{role=\"publisher\"}").await == 0.0
+    })
+    .await;
+    let closed = |r: &str| format!("kamen_relay_closed_total{{reason=\"{r}\"}}");
+    assert_eq!(metric(&relay, &closed("idle_timeout")).await, 1.0);
+    assert_eq!(metric(&relay, &closed("slow_subscriber")).await, 0.0);
     relay.shutdown().await;
 }
 

@@ -26,6 +26,9 @@ use crate::vmc::VmcSender;
 
 /// Frames a video may run ahead of inference.
 const VIDEO_QUEUE: usize = 4;
+/// How long a stop waits for the capture thread: one stuck in a read of a stalled stream only
+/// returns at OpenCV's timeout (tens of seconds), and is left to end with the process.
+const CAPTURE_GRACE: Duration = Duration::from_secs(1);
 
 pub fn run(cli: Cli) -> Result<(), TrackerError> {
     let settings = Settings::from_cli(cli)?;
@@ -247,19 +250,28 @@ fn track(
         if let Some(preview) = inference_preview {
             preview.close();
         }
-        result
+        Ok(result)
     })?;
 
     if let Some(preview_feed) = &preview_feed {
         preview::run(preview_feed, control, &relay, is_image);
     }
-    let tracked = join(inference_thread);
+    let (tracked, outputs) = match join(inference_thread) {
+        Ok((tracked, outputs)) => (tracked, Some(outputs)),
+        Err(panicked) => (Err(panicked), None),
+    };
     if tracked.is_err() {
         control.stop();
     }
-    let captured = join(capture_thread);
-    let (figures, outputs) = tracked?;
-    let report = outputs.finish()?;
+    // Also after a failure: the relay gets its 1000 close, the recording its last line.
+    let report = outputs.map(Outputs::finish).transpose();
+    let captured = if control.stopped() {
+        join_within(capture_thread, CAPTURE_GRACE)
+    } else {
+        join(capture_thread)
+    };
+    let figures = tracked?;
+    let report = report?.flatten();
     summarize(&figures, report.as_ref(), feed.replaced());
     // A damaged video is reported after what could be tracked of it.
     captured
@@ -297,6 +309,22 @@ fn spawn<T: Send + 'static>(
             what: format!("{name} thread"),
             reason: e.to_string(),
         })
+}
+
+/// [`join`], unless the thread is still busy after `grace`: then it is left running.
+fn join_within(
+    handle: thread::JoinHandle<Result<(), TrackerError>>,
+    grace: Duration,
+) -> Result<(), TrackerError> {
+    let deadline = std::time::Instant::now() + grace;
+    while !handle.is_finished() {
+        if std::time::Instant::now() >= deadline {
+            log::info("the source did not stop in time (a stalled stream?): not waiting for it");
+            return Ok(());
+        }
+        thread::sleep(Duration::from_millis(10));
+    }
+    join(handle)
 }
 
 fn join<T>(handle: thread::JoinHandle<Result<T, TrackerError>>) -> Result<T, TrackerError> {

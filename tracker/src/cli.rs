@@ -191,6 +191,10 @@ pub struct PublishTarget {
     pub retry: bool,
     /// Extra trusted certificates for `wss://`.
     pub ca_cert: Option<PathBuf>,
+    /// This process's publisher id, sent as `?session=` on every (re)connection: a relay that
+    /// still holds our connection from before a network drop lets us replace it, while any
+    /// other tracker is refused. `None` for the thesis format (its URL is used as given).
+    pub session: Option<String>,
 }
 
 /// Everything the command line asks for, checked.
@@ -260,6 +264,7 @@ impl Settings {
                 explicit: cli.relay.is_some(),
                 retry: !cli.no_retry,
                 ca_cert: cli.ca_cert.clone(),
+                session: (cli.format == Format::Kamen).then(new_session_id),
             })
         };
         let vmc = cli
@@ -299,6 +304,11 @@ impl Settings {
     pub fn paced(&self, preview_open: bool) -> bool {
         (self.publish.is_some() || preview_open || self.vmc.is_some()) && !self.fast
     }
+}
+
+/// 128 random bits as 32 hex digits: unique among the trackers that meet on a relay.
+fn new_session_id() -> String {
+    format!("{:032x}", fastrand::u128(..))
 }
 
 fn parse_seconds(text: &str) -> Result<f64, String> {
@@ -465,6 +475,13 @@ mod tests {
         assert_eq!(publish.url, "ws://127.0.0.1:8765/ws/pub/default");
         assert!(!publish.explicit);
         assert!(publish.retry);
+        let session = publish.session.unwrap();
+        assert!(
+            session.len() == 32 && session.bytes().all(|b| b.is_ascii_hexdigit()),
+            "{session}"
+        );
+        let other = settings(&[]).unwrap().publish.unwrap().session.unwrap();
+        assert_ne!(session, other, "every tracker has its own");
         assert!(s.preview);
         assert_eq!(s.format, Format::Kamen);
     }
@@ -497,6 +514,7 @@ mod tests {
         let publish = s.publish.unwrap();
         assert_eq!(publish.url, "ws://h:8765/");
         assert!(publish.explicit);
+        assert_eq!(publish.session, None, "the URL exactly as given");
     }
 
     #[test]

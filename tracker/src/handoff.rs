@@ -90,22 +90,8 @@ impl<T> Handoff<T> {
         true
     }
 
-    /// The next item, waiting for one; `None` once closed and drained.
-    pub fn pop(&self) -> Option<T> {
-        let mut state = self.lock();
-        loop {
-            if let Some(item) = state.items.pop_front() {
-                self.writable.notify_one();
-                return Some(item);
-            }
-            if state.closed {
-                return None;
-            }
-            state = self.readable.wait(state).unwrap_or_else(|e| e.into_inner());
-        }
-    }
-
-    /// Like [`pop`](Self::pop) but waits at most `timeout`.
+    /// The next item, waiting at most `timeout` for one; [`Popped::Closed`] once closed and
+    /// drained. (Consumers wait in slices, so that they can notice a stop request meanwhile.)
     pub fn pop_timeout(&self, timeout: Duration) -> Popped<T> {
         let state = self.lock();
         let (mut state, _) = self
@@ -122,7 +108,7 @@ impl<T> Handoff<T> {
         }
     }
 
-    /// The async form of [`pop`](Self::pop).
+    /// The next item, waiting (async) for one; `None` once closed and drained.
     pub async fn pop_async(&self) -> Option<T> {
         loop {
             // Registered before looking, so a push in between is not missed.
@@ -172,6 +158,17 @@ mod tests {
     use std::thread;
     use std::time::Instant;
 
+    /// The next item, waiting as long as it takes; `None` once closed and drained.
+    fn pop<T>(handoff: &Handoff<T>) -> Option<T> {
+        loop {
+            match handoff.pop_timeout(Duration::from_secs(1)) {
+                Popped::Item(item) => return Some(item),
+                Popped::Closed => return None,
+                Popped::Empty => {}
+            }
+        }
+    }
+
     #[test]
     fn latest_wins_replaces_unread_items() {
         let slot = Handoff::latest();
@@ -182,7 +179,7 @@ mod tests {
         assert_eq!(slot.pop_timeout(Duration::ZERO), Popped::Item(4));
         assert_eq!(slot.pop_timeout(Duration::from_millis(1)), Popped::Empty);
         slot.close();
-        assert_eq!(slot.pop(), None);
+        assert_eq!(pop(&slot), None);
         assert!(!slot.push(9));
     }
 
@@ -199,7 +196,7 @@ mod tests {
             })
         };
         let mut got = Vec::new();
-        while let Some(i) = queue.pop() {
+        while let Some(i) = pop(&queue) {
             got.push(i);
             if got.len() % 10 == 0 {
                 thread::sleep(Duration::from_millis(1));
@@ -265,7 +262,7 @@ mod tests {
         thread::sleep(Duration::from_millis(20));
         queue.close();
         assert!(!blocked.join().unwrap(), "a push into a closed queue fails");
-        assert_eq!(queue.pop(), Some(1), "what was queued is still delivered");
+        assert_eq!(pop(&queue), Some(1), "what was queued is still delivered");
         let start = Instant::now();
         assert_eq!(queue.pop_timeout(Duration::from_secs(5)), Popped::Closed);
         assert!(start.elapsed() < Duration::from_secs(1));

@@ -12,7 +12,7 @@ use crate::analysis::{Analyzer, Calibration};
 use crate::config::save_profile;
 use crate::control::Control;
 use crate::error::TrackerError;
-use crate::handoff::Handoff;
+use crate::handoff::{Handoff, Popped};
 use crate::idle::{IDLE_FPS, IdleFace};
 use crate::log;
 use crate::outputs::Outputs;
@@ -24,6 +24,8 @@ use crate::stats::{Meter, Progress, Snapshot};
 
 /// Progress lines on stderr (when there is no preview window) come this often.
 const PROGRESS_EVERY: Duration = Duration::from_secs(2);
+/// How often a wait for the next captured frame looks at the stop flag.
+const STOP_POLL: Duration = Duration::from_millis(50);
 
 pub struct Pipeline {
     pub analyzer: Analyzer,
@@ -39,17 +41,19 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
-    /// Tracks until the frames end or a stop is requested. Returns the figures and the outputs
-    /// (still open, for the caller to finish).
-    pub fn run(mut self, feed: &Handoff<Frame>) -> Result<(Snapshot, Outputs), TrackerError> {
+    /// Tracks until the frames end, a stop is requested or something fails. Returns the figures
+    /// (or the failure) and, in every case, the outputs, still open for the caller to finish.
+    pub fn run(mut self, feed: &Handoff<Frame>) -> (Result<Snapshot, TrackerError>, Outputs) {
+        let result = self.track(feed);
+        (result, self.outputs)
+    }
+
+    fn track(&mut self, feed: &Handoff<Frame>) -> Result<Snapshot, TrackerError> {
         let mut meter = Meter::default();
         let mut progress = Progress::new(PROGRESS_EVERY);
         let relay = self.outputs.relay_status();
         let mut calibration = self.calibrate_at_start.then(|| self.start_calibration());
-        while let Some(frame) = feed.pop() {
-            if self.control.stopped() {
-                break;
-            }
+        while let Some(frame) = next_frame(feed, &self.control) {
             if self.control.take_calibration_request() {
                 calibration = Some(self.start_calibration());
             }
@@ -96,7 +100,7 @@ impl Pipeline {
                 "calibration not finished: {done} of {needed} frames with a face; profile unchanged"
             ));
         }
-        Ok((meter.snapshot(), self.outputs))
+        Ok(meter.snapshot())
     }
 
     fn start_calibration(&self) -> Calibration {
@@ -117,6 +121,19 @@ impl Pipeline {
         self.analyzer.set_profile(profile);
         Ok(())
     }
+}
+
+/// The next captured frame; `None` when the source ended or a stop was requested. The wait
+/// looks at the stop flag: a stalled stream may deliver nothing until OpenCV's read timeout.
+fn next_frame(feed: &Handoff<Frame>, control: &Control) -> Option<Frame> {
+    while !control.stopped() {
+        match feed.pop_timeout(STOP_POLL) {
+            Popped::Item(frame) => return Some(frame),
+            Popped::Closed => return None,
+            Popped::Empty => {}
+        }
+    }
+    None
 }
 
 pub fn progress_line(figures: &Snapshot, relay: &RelayStatus) -> String {

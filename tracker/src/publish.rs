@@ -159,6 +159,10 @@ impl Publisher {
         let slot = Arc::new(Handoff::backlog(BACKLOG));
         let thread_slot = Arc::clone(&slot);
         let shared = Arc::new(Shared::default());
+        // Before the thread runs, so that `wait_first_attempt` cannot see the state still `Off`.
+        shared
+            .state
+            .store(RelayState::Connecting as u8, Ordering::Relaxed);
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
@@ -254,7 +258,6 @@ async fn run(target: PublishTarget, slot: &Slot, shared: &Shared) -> Result<u64,
     let mut connections = 0u64;
     // A relay that stays away is reported once, until a connection succeeds again.
     let mut reported = false;
-    set_state(RelayState::Connecting);
     loop {
         let attempt = timeout(
             CONNECT_TIMEOUT,
@@ -387,11 +390,13 @@ async fn session(ws: &mut Socket, slot: &Slot, shared: &Shared) -> SessionEnd {
             incoming = ws.next() => match incoming {
                 Some(Ok(Message::Close(frame))) => return closed_by_relay(frame),
                 // Pong replies are queued by tungstenite while reading; push them out now.
-                Some(Ok(Message::Ping(_))) => {
-                    if let Err(e) = ws.flush().await {
-                        return SessionEnd::Lost(e.to_string());
-                    }
-                }
+                Some(Ok(Message::Ping(_))) => match timeout(SEND_TIMEOUT, ws.flush()).await {
+                    Ok(Ok(())) => {}
+                    Ok(Err(e)) => return SessionEnd::Lost(e.to_string()),
+                    Err(_) => return SessionEnd::Lost(format!(
+                        "the relay did not take a pong within {} s", SEND_TIMEOUT.as_secs()
+                    )),
+                },
                 Some(Ok(_)) => {}
                 Some(Err(e)) => return SessionEnd::Lost(e.to_string()),
                 None => return SessionEnd::Lost("the connection closed".into()),
@@ -417,13 +422,17 @@ fn closed_by_relay(frame: Option<CloseFrame>) -> SessionEnd {
     }
 }
 
-/// The close handshake: our close frame, then the relay's answer (bounded wait).
+/// The close handshake: our close frame, then the relay's answer. Both waits are bounded: a
+/// relay that stopped reading must not keep the tracker from exiting.
 async fn close(ws: &mut Socket) {
     let frame = CloseFrame {
         code: CloseCode::Normal,
         reason: "tracker stopped".into(),
     };
-    if ws.close(Some(frame)).await.is_err() {
+    if !matches!(
+        timeout(CLOSE_TIMEOUT, ws.close(Some(frame))).await,
+        Ok(Ok(()))
+    ) {
         return;
     }
     let _ = timeout(CLOSE_TIMEOUT, async {
@@ -513,8 +522,14 @@ fn build_request(
     target: &PublishTarget,
 ) -> Result<tungstenite::handshake::client::Request, TrackerError> {
     let bad = |reason: String| TrackerError::Usage(format!("--relay {}: {reason}", target.url));
-    let mut request = target
-        .url
+    let mut url = url::Url::parse(&target.url).map_err(|e| bad(e.to_string()))?;
+    // A `session` already in the URL is the user's own choice and wins.
+    if let Some(session) = &target.session
+        && !url.query_pairs().any(|(key, _)| key == "session")
+    {
+        url.query_pairs_mut().append_pair("session", session);
+    }
+    let mut request = url
         .as_str()
         .into_client_request()
         .map_err(|e| bad(e.to_string()))?;
@@ -529,6 +544,7 @@ fn build_request(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tungstenite::handshake::server::Request;
 
     #[test]
     fn backoff_doubles_up_to_the_maximum_and_resets() {
@@ -539,18 +555,109 @@ mod tests {
         assert_eq!(b.next_delay(), Duration::from_millis(100));
     }
 
-    #[test]
-    fn the_token_goes_in_a_bearer_header() {
-        let target = PublishTarget {
-            url: "ws://127.0.0.1:1/ws/pub/default".into(),
+    fn target(url: &str) -> PublishTarget {
+        PublishTarget {
+            url: url.into(),
             token: Some("s3cret".into()),
             explicit: true,
             retry: true,
             ca_cert: None,
-        };
-        let request = build_request(&target).unwrap();
+            session: Some("0123abcd".into()),
+        }
+    }
+
+    #[test]
+    fn the_token_goes_in_a_bearer_header() {
+        let request = build_request(&target("ws://127.0.0.1:1/ws/pub/default")).unwrap();
         assert_eq!(request.headers()["authorization"], "Bearer s3cret");
         assert_eq!(request.uri().path(), "/ws/pub/default");
+    }
+
+    #[test]
+    fn the_session_goes_in_the_query() {
+        let target = target("ws://127.0.0.1:1/ws/pub/default?takeover=1");
+        let request = build_request(&target).unwrap();
+        assert_eq!(request.uri().query(), Some("takeover=1&session=0123abcd"));
+        let mine = PublishTarget {
+            url: "ws://127.0.0.1:1/ws/pub/default?session=mine".into(),
+            ..target.clone()
+        };
+        assert_eq!(
+            build_request(&mine).unwrap().uri().query(),
+            Some("session=mine")
+        );
+        let thesis = PublishTarget {
+            url: "ws://127.0.0.1:1/".into(),
+            session: None,
+            ..target
+        };
+        assert_eq!(build_request(&thesis).unwrap().uri().query(), None);
+    }
+
+    /// A websocket server on a free port for `connections` clients one after the other. Each
+    /// handshake completes after `delay` and its request URI is sent on the channel; every
+    /// client but the last is then closed with 1001 (going away: it reconnects), the last is
+    /// read until it closes.
+    fn test_server(
+        connections: usize,
+        delay: Duration,
+    ) -> (u16, std::sync::mpsc::Receiver<String>, JoinHandle<()>) {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = listener.local_addr().unwrap().port();
+        let (uris, received) = std::sync::mpsc::channel();
+        let server = std::thread::spawn(move || {
+            for n in 1..=connections {
+                let (stream, _) = listener.accept().unwrap();
+                std::thread::sleep(delay);
+                let mut uri = String::new();
+                let mut ws = tungstenite::accept_hdr(stream, |request: &Request, response| {
+                    uri = request.uri().to_string();
+                    Ok(response)
+                })
+                .unwrap();
+                uris.send(uri).unwrap();
+                if n < connections {
+                    let away = CloseFrame {
+                        code: CloseCode::Away,
+                        reason: "".into(),
+                    };
+                    ws.close(Some(away)).unwrap();
+                }
+                while ws.read().is_ok() {}
+            }
+        });
+        (port, received, server)
+    }
+
+    fn url(port: u16) -> String {
+        format!("ws://127.0.0.1:{port}/ws/pub/default")
+    }
+
+    #[test]
+    fn the_first_attempt_is_waited_for() {
+        let (port, _uris, server) = test_server(1, Duration::from_millis(300));
+        let publisher = Publisher::start(target(&url(port)), || {}).unwrap();
+        assert_eq!(publisher.status().get(), RelayState::Connecting);
+        let started = std::time::Instant::now();
+        publisher.wait_first_attempt();
+        assert!(started.elapsed() >= Duration::from_millis(250));
+        assert_eq!(publisher.status().get(), RelayState::Connected);
+        assert_eq!(publisher.finish().unwrap().connections, 1);
+        server.join().unwrap();
+    }
+
+    #[test]
+    fn reconnections_present_the_same_session() {
+        let (port, uris, server) = test_server(2, Duration::ZERO);
+        let publisher = Publisher::start(target(&url(port)), || {}).unwrap();
+        let wait = Duration::from_secs(10);
+        let uris = [
+            uris.recv_timeout(wait).unwrap(),
+            uris.recv_timeout(wait).unwrap(),
+        ];
+        assert_eq!(uris, ["/ws/pub/default?session=0123abcd"; 2]);
+        assert_eq!(publisher.finish().unwrap().connections, 2);
+        server.join().unwrap();
     }
 
     #[test]

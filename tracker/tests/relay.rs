@@ -1,15 +1,19 @@
-//! Publishing to the real relay binary (and, for the close handshake, to a bare websocket
-//! server): order, schema, reconnection, pacing, the thesis format, replays.
+//! Publishing to the real relay binary (and, for the close handshake and a relay that stops
+//! reading, to bare websocket servers): order, schema, reconnection (also after a network drop),
+//! pacing, the thesis format, replays.
 
 mod common;
 
-use std::net::TcpListener;
+use std::io::{Read, Write};
+use std::net::{TcpListener, TcpStream};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
 use std::thread;
 use std::time::{Duration, Instant};
 
 use common::*;
-use futures_util::StreamExt;
-use kamen_protocol::RecordedFrame;
+use futures_util::{SinkExt, StreamExt};
+use kamen_protocol::{FaceFrame, RecordedFrame};
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
 
@@ -108,12 +112,16 @@ fn frames_arrive_in_order_and_a_relay_restart_loses_only_the_frames_in_between()
     );
 }
 
-#[test]
-fn ctrl_c_closes_the_websocket_properly_and_flushes_the_recording() {
-    let _serial = one_at_a_time();
+/// What a bare websocket server saw of its one client: text messages, and the close code if a
+/// close frame came before the connection ended.
+type Seen = (usize, Option<CloseCode>);
+
+/// A bare websocket server for one connection, on a free port; `publishing` hears once
+/// `signal_after` text messages came.
+fn bare_server(signal_after: usize) -> (u16, mpsc::Receiver<()>, thread::JoinHandle<Seen>) {
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
     let port = listener.local_addr().unwrap().port();
-    let (publishing, started) = std::sync::mpsc::channel();
+    let (publishing, started) = mpsc::channel();
     let server = thread::spawn(move || {
         let (stream, _) = listener.accept().unwrap();
         let runtime = tokio::runtime::Builder::new_current_thread()
@@ -129,7 +137,7 @@ fn ctrl_c_closes_the_websocket_properly_and_flushes_the_recording() {
                 match message {
                     Message::Text(_) => {
                         texts += 1;
-                        if texts == 25 {
+                        if texts == signal_after {
                             let _ = publishing.send(());
                         }
                     }
@@ -140,6 +148,13 @@ fn ctrl_c_closes_the_websocket_properly_and_flushes_the_recording() {
             (texts, None)
         })
     });
+    (port, started, server)
+}
+
+#[test]
+fn ctrl_c_closes_the_websocket_properly_and_flushes_the_recording() {
+    let _serial = one_at_a_time();
+    let (port, started, server) = bare_server(25);
     let dir = tempfile::tempdir().unwrap();
     let recording = dir.path().join("rec.jsonl");
     let tracker = Running::spawn(
@@ -347,4 +362,207 @@ fn wss_to_a_relay_with_its_own_certificate() {
         last.contains("refused the tracker: TLS") && last.contains("--ca-cert"),
         "{stderr}"
     );
+}
+
+#[test]
+fn a_failure_mid_run_still_closes_the_websocket_properly() {
+    let _serial = one_at_a_time();
+    let (port, _, server) = bare_server(1);
+    // The calibration cannot be saved: its temporary file's name is taken by a directory.
+    let dir = tempfile::tempdir().unwrap();
+    let profile = dir.path().join("profile.json");
+    std::fs::create_dir(dir.path().join("profile.json.tmp")).unwrap();
+    let output = run_within(
+        tracker()
+            .arg(clip().path)
+            .args(["--no-preview", "--fast", "--calibrate", "--profile"])
+            .arg(&profile)
+            .arg("--relay")
+            .arg(format!("ws://127.0.0.1:{port}")),
+        LIMIT,
+    );
+    let lines = stderr_lines(&output);
+    assert_eq!(output.status.code(), Some(1), "{lines:#?}");
+    assert_eq!(
+        lines.last().unwrap(),
+        &format!(
+            "kamen-tracker: error: profile {}: Is a directory (os error 21)",
+            profile.display()
+        )
+    );
+    let (texts, code) = server.join().unwrap();
+    assert!(texts > 0, "frames were published before the failure");
+    assert_eq!(code, Some(CloseCode::Normal), "a close frame, code 1000");
+}
+
+#[test]
+fn ctrl_c_is_prompt_when_the_relay_stopped_reading() {
+    let _serial = one_at_a_time();
+    // A recording of two frames 60 s apart: after the first, the tracker sends only pongs.
+    let dir = tempfile::tempdir().unwrap();
+    let recording = dir.path().join("two.jsonl");
+    let line = |seq: u64, t_us: u64| {
+        let frame = RecordedFrame {
+            frame: seq,
+            t_us,
+            face: false,
+            landmarks: None,
+            params: FaceFrame::new(seq, t_us, "two"),
+        };
+        serde_json::to_string(&frame).unwrap() + "\n"
+    };
+    std::fs::write(&recording, line(0, 1_000_000) + &line(1, 61_000_000)).unwrap();
+
+    // A server with a tiny receive buffer that reads the first frame, then floods pings and
+    // reads nothing more: the tracker's pongs fill the connection until it cannot write one.
+    let (port_tx, port_rx) = mpsc::channel();
+    let (stalled_tx, stalled) = mpsc::channel();
+    let (done_tx, done) = mpsc::channel::<()>();
+    let server = thread::spawn(move || {
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        runtime.block_on(async move {
+            let socket = tokio::net::TcpSocket::new_v4().unwrap();
+            socket.set_recv_buffer_size(4096).unwrap();
+            socket.bind("127.0.0.1:0".parse().unwrap()).unwrap();
+            let listener = socket.listen(4).unwrap();
+            port_tx.send(listener.local_addr().unwrap().port()).unwrap();
+            let (stream, _) = listener.accept().await.unwrap();
+            let mut ws = tokio_tungstenite::accept_async(stream).await.unwrap();
+            while !matches!(ws.next().await, Some(Ok(Message::Text(_)))) {}
+            let ping = Message::Ping(vec![7; 125].into());
+            for _ in 0..1_000_000 {
+                let sent = tokio::time::timeout(Duration::from_secs(1), ws.send(ping.clone()));
+                if sent.await.is_err() {
+                    // The tracker no longer reads: it is stuck writing a pong.
+                    stalled_tx.send(()).unwrap();
+                    break;
+                }
+            }
+            // Hold the connection open, unread, until the test is over.
+            let _ = tokio::task::spawn_blocking(move || done.recv()).await;
+            drop(ws);
+        })
+    });
+    let port = port_rx.recv().unwrap();
+    let tracker = Running::spawn(
+        tracker()
+            .arg("--replay")
+            .arg(&recording)
+            .arg("--relay")
+            .arg(format!("ws://127.0.0.1:{port}")),
+    );
+    stalled
+        .recv_timeout(Duration::from_secs(60))
+        .expect("the tracker stops taking pings");
+    interrupt(&tracker.child);
+    let interrupted = Instant::now();
+    let (status, _, stderr) = tracker.finish(Duration::from_secs(20));
+    let stopped_in = interrupted.elapsed();
+    drop(done_tx);
+    server.join().unwrap();
+    assert!(status.success(), "{stderr}");
+    assert!(
+        stopped_in < Duration::from_secs(8),
+        "stopped in {stopped_in:?}"
+    );
+    assert!(
+        stderr.contains("did not take a pong within 3 s"),
+        "{stderr}"
+    );
+}
+
+/// A TCP proxy whose client side can be cut while its side towards the relay stays open and
+/// silent: a network drop as the relay sees it (no FIN, nothing more).
+struct DroppingProxy {
+    port: u16,
+    clients: Arc<Mutex<Vec<TcpStream>>>,
+}
+
+impl DroppingProxy {
+    fn start(relay_port: u16) -> DroppingProxy {
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = listener.local_addr().unwrap().port();
+        let clients = Arc::new(Mutex::new(Vec::new()));
+        let accepted = Arc::clone(&clients);
+        thread::spawn(move || {
+            // The relay sides, kept open until the test ends.
+            let mut upstreams = Vec::new();
+            for client in listener.incoming() {
+                let Ok(client) = client else { return };
+                let upstream = TcpStream::connect(("127.0.0.1", relay_port)).unwrap();
+                pipe(client.try_clone().unwrap(), upstream.try_clone().unwrap());
+                pipe(upstream.try_clone().unwrap(), client.try_clone().unwrap());
+                accepted.lock().unwrap().push(client);
+                upstreams.push(upstream);
+            }
+        });
+        DroppingProxy { port, clients }
+    }
+
+    /// Ends the current connections on the tracker's side only.
+    fn cut(&self) {
+        for client in self.clients.lock().unwrap().drain(..) {
+            let _ = client.shutdown(std::net::Shutdown::Both);
+        }
+    }
+}
+
+/// Copies `from` to `to` on a thread until either fails; `to` is left open.
+fn pipe(mut from: TcpStream, mut to: TcpStream) {
+    thread::spawn(move || {
+        let mut buf = [0u8; 16 * 1024];
+        while let Ok(n @ 1..) = from.read(&mut buf) {
+            if to.write_all(&buf[..n]).is_err() {
+                return;
+            }
+        }
+    });
+}
+
+/// The relay's `/healthz`.
+fn healthz(port: u16) -> serde_json::Value {
+    let mut stream = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    stream
+        .write_all(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")
+        .unwrap();
+    let mut response = String::new();
+    stream.read_to_string(&mut response).unwrap();
+    let body = response.split_once("\r\n\r\n").unwrap().1;
+    serde_json::from_str(body).unwrap()
+}
+
+#[test]
+fn after_a_network_drop_the_tracker_replaces_its_stale_connection() {
+    let _serial = one_at_a_time();
+    let relay = Relay::start(free_port(), &[]);
+    let proxy = DroppingProxy::start(relay.port);
+    let subscriber = Subscriber::connect(&sub_url(&relay), Duration::from_secs(5));
+    let tracker = Running::spawn(
+        tracker()
+            .args(["--idle", "--token", TOKEN])
+            .args(["--relay", &format!("ws://127.0.0.1:{}", proxy.port)]),
+    );
+    let before = subscriber.frames(10, Duration::from_secs(20));
+    assert_eq!(before.len(), 10);
+    // The relay still holds the old connection (until its idle timeout, 45 s) when the tracker
+    // comes back: the same tracker takes its place, nobody is refused.
+    proxy.cut();
+    let after = subscriber.frames(30, Duration::from_secs(20));
+    assert_eq!(after.len(), 30, "frames after the drop");
+    assert_contiguous(&after, "after the reconnection");
+    assert!(after[0].1.seq > before.last().unwrap().1.seq);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while healthz(relay.port)["connections"]["publisher"] != 1 {
+        assert!(Instant::now() < deadline, "the stale connection stays open");
+        thread::sleep(Duration::from_millis(50));
+    }
+    interrupt(&tracker.child);
+    let (status, _, stderr) = tracker.finish(Duration::from_secs(15));
+    assert!(status.success(), "{stderr}");
+    let connected = stderr.matches("relay: connected").count();
+    assert_eq!(connected, 2, "{stderr}");
+    assert!(!stderr.contains("refused"), "{stderr}");
 }

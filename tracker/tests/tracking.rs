@@ -1,8 +1,11 @@
-//! The tracker binary on real faces: JSONL output, images, calibration, VMC, the preview.
+//! The tracker binary on real faces: JSONL output, images, calibration, VMC, the preview, live
+//! sources.
 
 mod common;
 
+use std::io::Write;
 use std::process::Command;
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use common::*;
@@ -379,4 +382,59 @@ fn a_live_source_hands_on_only_the_newest_frames() {
         "{lines:#?}"
     );
     assert!(frames.iter().all(|f| f.face));
+}
+
+#[test]
+fn ctrl_c_does_not_wait_for_a_stalled_stream() {
+    // A stream that delivers some video, then nothing while it stays open: OpenCV's read of it
+    // blocks until the stream ends.
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("stream.mpg");
+    assert!(
+        Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let video = std::fs::read(clip().path).unwrap();
+    let (done_tx, done) = mpsc::channel::<()>();
+    let writer_fifo = fifo.clone();
+    // Not joined: it stays blocked opening the pipe if the tracker never opens it.
+    std::thread::spawn(move || {
+        let mut pipe = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&writer_fifo)
+            .unwrap();
+        // Three times the clip: more than FFmpeg reads to probe a stream (5 s of it).
+        for _ in 0..3 {
+            if pipe.write_all(&video).is_err() {
+                return;
+            }
+        }
+        let _ = done.recv();
+    });
+    let tracker = Running::spawn(tracker().arg(format!("file://{}", fifo.display())).args([
+        "--no-preview",
+        "--no-publish",
+        "--jsonl",
+        "-",
+    ]));
+    assert!(
+        tracker.next_line(Duration::from_secs(60)).is_some(),
+        "frames are tracked"
+    );
+    // Until the stream stalls.
+    while tracker.next_line(Duration::from_millis(500)).is_some() {}
+    interrupt(&tracker.child);
+    let interrupted = Instant::now();
+    let (status, _, stderr) = tracker.finish(Duration::from_secs(30));
+    let stopped_in = interrupted.elapsed();
+    drop(done_tx);
+    assert!(status.success(), "{stderr}");
+    assert!(
+        stopped_in < Duration::from_secs(3),
+        "stopped in {stopped_in:?}: {stderr}"
+    );
+    assert!(stderr.contains("not waiting for it"), "{stderr}");
 }

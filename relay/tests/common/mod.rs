@@ -169,10 +169,15 @@ pub async fn subscriber(relay: &impl Target, channel: &str) -> (Ws, serde_json::
 
 /// A subscriber with a tiny receive buffer that will never be read: its socket fills fast.
 pub async fn stalled_subscriber(relay: &impl Target, channel: &str) -> WebSocketStream<TcpStream> {
+    stalled_client(relay, &format!("/ws/sub/{channel}")).await
+}
+
+/// A websocket on `path` with a tiny receive buffer, for a client that will not read.
+pub async fn stalled_client(relay: &impl Target, path: &str) -> WebSocketStream<TcpStream> {
     let socket = TcpSocket::new_v4().unwrap();
     socket.set_recv_buffer_size(4096).unwrap();
     let stream = socket.connect(relay.addr()).await.unwrap();
-    let url = ws_url(relay.addr(), &format!("/ws/sub/{channel}"));
+    let url = ws_url(relay.addr(), path);
     let (ws, _) = tokio_tungstenite::client_async(url, stream).await.unwrap();
     ws
 }
