@@ -53,7 +53,10 @@ trap stop EXIT
 # Ctrl-C is the normal way to stop the demo.
 trap 'exit 0' INT TERM
 
-"$bin/kamen-relay" --bind "$bind" --port "$port" &
+# Each program in its own session: a Ctrl-C at the terminal reaches only this script, which stops
+# them in order (a signal straight from the terminal, then ours, would be the tracker's second
+# Ctrl-C, which quits without closing its websocket).
+setsid "$bin/kamen-relay" --bind "$bind" --port "$port" &
 relay_pid=$!
 for _ in $(seq 100); do
     (exec 3<>"/dev/tcp/127.0.0.1/$port") 2>/dev/null && break
@@ -62,7 +65,7 @@ for _ in $(seq 100); do
 done
 
 start_tracker() {
-    "$bin/kamen-tracker" "$@" --relay "ws://127.0.0.1:$port" &
+    setsid "$bin/kamen-tracker" "$@" --relay "ws://127.0.0.1:$port" &
     tracker_pid=$!
 }
 start_idle() {

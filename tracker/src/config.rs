@@ -113,6 +113,7 @@ impl TrackerConfig {
                 return Err(format!("{name} must be within 0..1, not {value}"));
             }
         }
+        self.rig.validate()?;
         if self.calibration_frames == 0 {
             return Err("calibration_frames must be at least 1".into());
         }

@@ -59,7 +59,7 @@ impl FaceMesh {
         } else {
             std::mem::take(&mut self.tracked)
         };
-        let rois: Vec<(NormRect, Option<f32>)> = if tracked.len() < self.config.max_faces {
+        let mut rois: Vec<(NormRect, Option<f32>)> = if tracked.len() < self.config.max_faces {
             let detections = self
                 .detector
                 .detect(&src, self.config.min_detection_confidence)?;
@@ -71,6 +71,8 @@ impl FaceMesh {
         } else {
             tracked.into_iter().map(|r| (r, None)).collect()
         };
+        // Fresh detections that overlap no tracked face add to them: never more than asked for.
+        rois.truncate(self.config.max_faces);
         let mut faces = Vec::with_capacity(rois.len());
         for (roi, detection_score) in rois {
             if let Some((face, next)) = self.face_at(&src, roi, detection_score)? {

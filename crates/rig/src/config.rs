@@ -14,6 +14,72 @@ pub struct RigConfig {
     pub brows: BrowConfig,
 }
 
+impl RigConfig {
+    /// What serde cannot check: filter cutoffs and every range usable (a zero range divides by
+    /// zero, a negative cutoff makes the filter diverge). The error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let s = &self.smoothing;
+        for (group, p) in [
+            ("head_rotation", &s.head_rotation),
+            ("head_position", &s.head_position),
+            ("blink", &s.blink),
+            ("gaze", &s.gaze),
+            ("mouth", &s.mouth),
+            ("brows", &s.brows),
+            ("legacy", &s.legacy),
+        ] {
+            for (name, value, least) in [
+                ("min_cutoff", p.min_cutoff, f64::MIN_POSITIVE),
+                ("beta", p.beta, 0.0),
+                ("d_cutoff", p.d_cutoff, f64::MIN_POSITIVE),
+            ] {
+                if !(value.is_finite() && value >= least) {
+                    let what = if least > 0.0 { "positive" } else { "0 or more" };
+                    return Err(format!(
+                        "rig.smoothing.{group}.{name} must be {what}, not {value}"
+                    ));
+                }
+            }
+        }
+        let (e, m, b) = (&self.eyes, &self.mouth, &self.brows);
+        let positive = [
+            ("eyes.window_s", e.window_s),
+            ("eyes.gaze_range_x", e.gaze_range_x),
+            ("eyes.gaze_range_y", e.gaze_range_y),
+            ("mouth.open_range", m.open_range),
+            ("mouth.wide_range", m.wide_range),
+            ("mouth.narrow_range", m.narrow_range),
+            ("mouth.smile_rise", m.smile_rise),
+            ("mouth.smile_spread", m.smile_spread),
+            ("mouth.viseme_sigma", m.viseme_sigma),
+            ("brows.raise_range", b.raise_range),
+            ("brows.lower_range", b.lower_range),
+        ];
+        for (name, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(format!("rig.{name} must be positive, not {value}"));
+            }
+        }
+        let finite = [
+            ("eyes.half_closed", e.half_closed),
+            ("eyes.min_closed", e.min_closed),
+            ("eyes.open_percentile", e.open_percentile),
+            ("eyes.closed_percentile", e.closed_percentile),
+            ("eyes.link_below", e.link_below),
+            ("eyes.wink_above", e.wink_above),
+            ("eyes.visible_eye_from_deg", e.visible_eye_from_deg),
+            ("eyes.visible_eye_full_deg", e.visible_eye_full_deg),
+            ("eyes.gaze_hold_blink", e.gaze_hold_blink),
+        ];
+        for (name, value) in finite {
+            if !value.is_finite() {
+                return Err(format!("rig.{name} must be a number, not {value}"));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// One-Euro parameters per group of outputs. Units: rotation in radians, position in metres,
 /// everything else in its own 0..1 or −1..1 range.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -142,5 +208,34 @@ impl Default for BrowConfig {
             raise_range: 0.08,
             lower_range: 0.05,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unusable_ranges_and_cutoffs_are_named() {
+        assert_eq!(RigConfig::default().validate(), Ok(()));
+        let mut c = RigConfig::default();
+        c.mouth.open_range = 0.0;
+        assert_eq!(
+            c.validate().unwrap_err(),
+            "rig.mouth.open_range must be positive, not 0"
+        );
+        let mut c = RigConfig::default();
+        c.smoothing.head_rotation.min_cutoff = -1.0;
+        assert_eq!(
+            c.validate().unwrap_err(),
+            "rig.smoothing.head_rotation.min_cutoff must be positive, not -1"
+        );
+        let mut c = RigConfig::default();
+        c.smoothing.gaze.beta = -0.5;
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .contains("gaze.beta must be 0 or more")
+        );
     }
 }

@@ -64,6 +64,10 @@ fn alpha(cutoff: f64, dt: f64) -> f64 {
 impl OneEuro {
     /// Filters `value`, sampled `dt` seconds after the previous one.
     pub fn filter(&mut self, value: f64, dt: f64, params: &OneEuroParams) -> f64 {
+        if !value.is_finite() {
+            // A degenerate frame must not poison every later one (NaN stays NaN).
+            return self.state.map_or(value, |s| s.value);
+        }
         let state = match self.state {
             Some(state) if params.enabled && dt > 0.0 => {
                 let raw_speed = (value - state.value) / dt;
@@ -115,5 +119,20 @@ mod tests {
             ..params
         };
         assert_eq!(g.filter(7.0, 1.0 / 30.0, &off), 7.0);
+    }
+
+    #[test]
+    fn a_non_finite_sample_leaves_the_state_alone() {
+        let params = OneEuroParams::new(1.0, 0.5, 1.0);
+        let mut f = OneEuro::default();
+        assert!(
+            f.filter(f64::NAN, 1.0 / 30.0, &params).is_nan(),
+            "nothing to hold yet"
+        );
+        f.filter(0.5, 1.0 / 30.0, &params);
+        assert_eq!(f.filter(f64::NAN, 1.0 / 30.0, &params), 0.5);
+        assert_eq!(f.filter(f64::INFINITY, 1.0 / 30.0, &params), 0.5);
+        let next = f.filter(0.5, 1.0 / 30.0, &params);
+        assert!((next - 0.5).abs() < 1e-12, "{next}");
     }
 }

@@ -20,7 +20,7 @@ pub const DEFAULT_EYE_CLOSED: f32 = 0.3;
 
 /// A calibration, saved as a small JSON file by the tracker.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct Profile {
     pub version: u32,
     /// Head rotation of the neutral pose relative to the camera, radians `[yaw, pitch, roll]`:
@@ -61,12 +61,34 @@ impl Profile {
     /// Parses a saved profile.
     pub fn from_json(text: &str) -> Result<Profile, serde_json::Error> {
         let profile: Profile = serde_json::from_str(text)?;
+        let invalid = |why: String| Err(serde::de::Error::custom(why));
+        if profile.version != PROFILE_VERSION {
+            return invalid(format!(
+                "version {} (this tracker reads version {PROFILE_VERSION}: calibrate again)",
+                profile.version
+            ));
+        }
         if !profile.neutral_face.is_empty() && profile.neutral_face.len() != STABLE.len() {
-            return Err(serde::de::Error::custom(format!(
+            return invalid(format!(
                 "neutral_face has {} points, expected {}",
                 profile.neutral_face.len(),
                 STABLE.len()
-            )));
+            ));
+        }
+        let numbers = profile
+            .head_offset
+            .iter()
+            .chain(&profile.neutral_position)
+            .chain(&profile.eye_closed)
+            .chain(profile.neutral_face.iter().flatten());
+        if numbers.copied().any(|v| !v.is_finite()) {
+            return invalid("a value is not a finite number".into());
+        }
+        // All points in one place would make every later face scale 0.
+        if let Some(first) = profile.neutral_face.first()
+            && profile.neutral_face.iter().all(|p| p == first)
+        {
+            return invalid("neutral_face is a single point".into());
         }
         Ok(profile)
     }
@@ -196,5 +218,33 @@ impl Calibrator {
             neutral,
             eye_closed,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_profile_of_another_version_or_shape_is_refused() {
+        let good = Profile::default().to_json();
+        assert_eq!(Profile::from_json(&good).unwrap(), Profile::default());
+        let edited = |edit: &dyn Fn(&mut serde_json::Value)| {
+            let mut v: serde_json::Value = serde_json::from_str(&good).unwrap();
+            edit(&mut v);
+            Profile::from_json(&v.to_string()).unwrap_err().to_string()
+        };
+        let e = edited(&|v| v["version"] = 2.into());
+        assert!(e.contains("version 2"), "{e}");
+        let e = edited(&|v| v["neutral_pos"] = serde_json::json!([0, 0, -1]));
+        assert!(e.contains("unknown field `neutral_pos`"), "{e}");
+        let e =
+            edited(&|v| v["neutral_face"] = serde_json::json!(vec![[0.0, 0.0, 0.0]; STABLE.len()]));
+        assert!(e.contains("neutral_face is a single point"), "{e}");
+        let e = edited(&|v| v["eye_closed"] = serde_json::json!([0.3, 1e39]));
+        assert!(
+            e.contains("not a finite number") || e.contains("out of range"),
+            "{e}"
+        );
     }
 }

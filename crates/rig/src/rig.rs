@@ -149,7 +149,13 @@ impl Rig {
         height: u32,
         t_us: u64,
     ) -> FaceParams {
-        let Some(points) = landmarks.filter(|l| l.len() >= landmarks::COUNT && width > 0) else {
+        let usable = |l: &&[[f32; 3]]| {
+            l.len() >= landmarks::COUNT
+                && width > 0
+                && height > 0
+                && l.iter().flatten().all(|v| v.is_finite())
+        };
+        let Some(points) = landmarks.filter(usable) else {
             self.last.face = false;
             return self.last.clone();
         };

@@ -108,6 +108,42 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn degenerate_or_non_finite_landmarks_do_not_poison_later_frames() {
+        let config = RigConfig::default();
+        let (width, height) = (640, 480);
+        let (eyes, mouth) = shaped(0.0, [0.2, 0.0], 0.3);
+        let good = face(&Head::default(), &eyes, &mouth, &config, width, height);
+        let mut rig = Rig::new(config.clone());
+        let first = rig.update(Some(&good), width, height, 0);
+        assert!(first.face && first.to_frame(0, 0, "t").validate().is_ok());
+        let mut nan = good.clone();
+        nan[10][0] = f32::NAN;
+        assert!(
+            !rig.update(Some(&nan), width, height, 33_000).face,
+            "NaN: no face"
+        );
+        assert!(
+            !rig.update(Some(&good), 0, height, 66_000).face,
+            "no picture: no face"
+        );
+        // Every point in one place: a degenerate face.
+        let collapsed = vec![good[1]; good.len()];
+        rig.update(Some(&collapsed), width, height, 99_000);
+        // Every later frame is valid again, and the filters settle back where they were.
+        let mut after = first.clone();
+        for i in 4..40u64 {
+            after = rig.update(Some(&good), width, height, i * 33_000);
+            let frame = after.to_frame(i, i * 33_000, "t");
+            assert!(after.face && frame.validate().is_ok(), "{i}: {frame:?}");
+        }
+        assert!(
+            (after.mouth.open - first.mouth.open).abs() < 0.02,
+            "{after:?}"
+        );
+        assert!((after.head.yaw - first.head.yaw).abs() < 0.01, "{after:?}");
+    }
+
+    #[test]
     fn the_rig_reads_the_parameters_back() {
         let config = RigConfig::default();
         let (width, height) = (640, 480);
