@@ -275,48 +275,43 @@ impl Avatar {
         let mut materials = Vec::new();
         for material in gltf.materials() {
             let pbr = material.pbr_metallic_roughness();
-            let (base_color_transform, base_color_uv_set) =
-                pbr.base_color_texture()
-                    .map_or((Mat3::IDENTITY, 0), |info| {
+            let (base_color_image, base_color_transform, base_color_uv_set) =
+                match pbr.base_color_texture() {
+                    Some(info) => {
+                        let texture = info.texture();
+                        let source = texture
+                            .source()
+                            .map(|s| s.index())
+                            .or_else(|| {
+                                json["textures"][texture.index()]["extensions"]["EXT_texture_webp"]
+                                    ["source"]
+                                    .as_u64()
+                                    .map(|s| s as usize)
+                            })
+                            .ok_or_else(|| {
+                                LoadError::Invalid(format!(
+                                    "texture {} has no image source",
+                                    texture.index()
+                                ))
+                            })?;
+                        let slot = match image_slots.get(&source) {
+                            Some(&slot) => slot,
+                            None => {
+                                images.push(decode_image(&gltf, source, &buffers, resources)?);
+                                image_slots.insert(source, images.len() - 1);
+                                images.len() - 1
+                            }
+                        };
                         let transform = info.texture_transform();
                         let uv_set = transform
                             .as_ref()
                             .and_then(|t| t.tex_coord())
                             .unwrap_or(info.tex_coord());
-                        (
-                            transform.map_or(Mat3::IDENTITY, |t| uv_transform(&t)),
-                            uv_set,
-                        )
-                    });
-            let base_color_image = match pbr.base_color_texture() {
-                Some(info) => {
-                    let texture = info.texture();
-                    let source = texture
-                        .source()
-                        .map(|s| s.index())
-                        .or_else(|| {
-                            json["textures"][texture.index()]["extensions"]["EXT_texture_webp"]
-                                ["source"]
-                                .as_u64()
-                                .map(|s| s as usize)
-                        })
-                        .ok_or_else(|| {
-                            LoadError::Invalid(format!(
-                                "texture {} has no image source",
-                                texture.index()
-                            ))
-                        })?;
-                    if let Some(&slot) = image_slots.get(&source) {
-                        Some(slot)
-                    } else {
-                        let image = decode_image(&gltf, source, &buffers, resources)?;
-                        images.push(image);
-                        image_slots.insert(source, images.len() - 1);
-                        Some(images.len() - 1)
+                        let matrix = transform.map_or(Mat3::IDENTITY, |t| uv_transform(&t));
+                        (Some(slot), matrix, uv_set)
                     }
-                }
-                None => None,
-            };
+                    None => (None, Mat3::IDENTITY, 0),
+                };
             materials.push(Material {
                 name: material.name().unwrap_or("").to_string(),
                 base_color: pbr.base_color_factor(),
