@@ -237,6 +237,8 @@ pub struct Anatomy {
     /// Inner and outer ends of each brow, on the skin, left first.
     pub brow_inner: [Vec3; 2],
     pub brow_outer: [Vec3; 2],
+    /// The nose wings (alae), on the skin, left first.
+    pub nose_wings: [Vec3; 2],
 }
 
 impl Anatomy {
@@ -264,6 +266,7 @@ impl Anatomy {
             cheeks: Side::BOTH.map(|s| on_skin(s, Vec3::new(0.040, -0.043, 0.06))),
             brow_inner: Side::BOTH.map(|s| on_skin(s, Vec3::new(0.011, 0.0105, 0.08))),
             brow_outer: Side::BOTH.map(|s| on_skin(s, Vec3::new(0.052, 0.0075, 0.06))),
+            nose_wings: Side::BOTH.map(|s| on_skin(s, Vec3::new(0.0115, -0.0345, 0.075))),
             chart,
         }
     }

@@ -80,21 +80,37 @@ enum Lid {
     Lower,
 }
 
-/// Elevation change of a point of `lid` at angle `a` for one target at full weight.
-fn lid_elevation_change(lid: Lid, side: Side, target: Target, a: f32) -> f32 {
+/// Angle and elevation change `(da, de)` of a point of `lid` at angle `a` for one target at
+/// full weight: the lids follow the eye's gaze, close in a blink, open wide, narrow in a squint.
+fn lid_change(lid: Lid, side: Side, target: Target, a: f32) -> (f32, f32) {
     let t = a / CORNER;
+    let up = |degrees: f32| (0.0, deg(degrees) * bell(t));
+    let sideways = |degrees: f32| (deg(degrees) * bell(t), 0.0);
     match lid {
         Lid::Upper if target == Target::blink(side) => {
             let closed_lower = lower_edge(t) + BLINK_LOWER_RISE * bell(t);
-            -(upper_edge(t) - closed_lower + BLINK_OVERLAP).max(BLINK_OVERLAP)
+            (
+                0.0,
+                -(upper_edge(t) - closed_lower + BLINK_OVERLAP).max(BLINK_OVERLAP),
+            )
         }
-        Lid::Upper if target == Target::wide(side) => deg(9.0) * bell(t),
-        Lid::Upper if target == Target::brow_down(side) => -deg(5.0) * bell(t),
-        Lid::Lower if target == Target::blink(side) => BLINK_LOWER_RISE * bell(t),
-        Lid::Lower if target == Target::wide(side) => -deg(4.0) * bell(t),
-        // A smile pushes the cheek up into the lower lid.
-        Lid::Lower if target == Target::smile(side) => deg(5.0) * bell(t),
-        _ => 0.0,
+        Lid::Upper if target == Target::wide(side) => up(9.0),
+        Lid::Upper if target == Target::brow_down(side) => up(-5.0),
+        Lid::Upper if target == Target::look_up(side) => up(7.0),
+        Lid::Upper if target == Target::look_down(side) => up(-10.0),
+        Lid::Upper if target == Target::eye_squint(side) => up(-3.0),
+        Lid::Lower if target == Target::blink(side) => (0.0, BLINK_LOWER_RISE * bell(t)),
+        Lid::Lower if target == Target::wide(side) => up(-4.0),
+        Lid::Lower if target == Target::look_up(side) => up(3.0),
+        Lid::Lower if target == Target::look_down(side) => up(-5.0),
+        Lid::Lower if target == Target::eye_squint(side) => up(8.0),
+        // A smile or a squinting cheek pushes the cheek up into the lower lid.
+        Lid::Lower if target == Target::smile(side) => up(5.0),
+        Lid::Lower if target == Target::cheek_squint(side) => up(4.0),
+        // Both lids drift a little with the eye looking in (to the nose) or out.
+        _ if target == Target::look_out(side) => sideways(4.0),
+        _ if target == Target::look_in(side) => sideways(-4.0),
+        _ => (0.0, 0.0),
     }
 }
 
@@ -103,9 +119,9 @@ fn lid_deltas(eye: &EyePlacement, lid: Lid, p: Vec3) -> Deltas {
     let (a, e, r) = eye_coordinates(eye, p);
     let mut d = [Vec3::ZERO; TARGET_COUNT];
     for target in Target::ALL {
-        let change = lid_elevation_change(lid, eye.side, target, a);
-        if change != 0.0 {
-            d[target as usize] = eye.centre + eye_direction(eye.side, a, e + change) * r - p;
+        let (da, de) = lid_change(lid, eye.side, target, a);
+        if da != 0.0 || de != 0.0 {
+            d[target as usize] = eye.centre + eye_direction(eye.side, a + da, e + de) * r - p;
         }
     }
     mix_visemes(&mut d);

@@ -82,6 +82,7 @@ fn skin_face_point(anatomy: &Anatomy, v: &RingVertex, p: Vec3, n: Vec3) -> FaceP
         lip: gauss(v.b, 0.055) * gauss(beyond_corner, 0.03),
         mouth_area: gauss(v.b, 0.12) * gauss(beyond_corner, 0.06),
         upper: v.lip_sign(),
+        tongue: 0.0,
     }
 }
 
@@ -320,12 +321,18 @@ fn build_tongue(anatomy: &Anatomy) -> Primitive {
                 theta.sin() * phi.sin(),
             );
             let p = centre + unit * radii;
-            let f = FacePoint::rigid(p, (unit / radii).normalize(), 1.0);
+            let f = FacePoint {
+                tongue: 1.0,
+                ..FacePoint::rigid(p, (unit / radii).normalize(), 1.0)
+            };
             push_face_vertex(&mut tongue, anatomy, f, Vec2::ZERO);
         }
     }
     for (y, normal) in [(radii.y, Vec3::Y), (-radii.y, Vec3::NEG_Y)] {
-        let f = FacePoint::rigid(centre + Vec3::Y * y, normal, 1.0);
+        let f = FacePoint {
+            tongue: 1.0,
+            ..FacePoint::rigid(centre + Vec3::Y * y, normal, 1.0)
+        };
         push_face_vertex(&mut tongue, anatomy, f, Vec2::ZERO);
     }
     let rings = ALONG - 1;

@@ -72,21 +72,62 @@ fn expectations() -> Vec<Expectation> {
     };
     let lower_face: fn(&Landmarks, Vec3) -> bool = |l, p| p.y < l.left_eye.y - 0.015;
     let near_mouth: fn(&Landmarks, Vec3) -> bool = |l, p| (p - l.mouth).length() < 0.035;
+    let near_left_eye: fn(&Landmarks, Vec3) -> bool = |l, p| (p - l.left_eye).length() < 0.03;
+    let near_right_eye: fn(&Landmarks, Vec3) -> bool = |l, p| (p - l.right_eye).length() < 0.03;
+    // A squint rolls the lower lid up over the front of the eyeball.
+    let squint = Vec3::new(0.0, 0.5, 1.0).normalize();
+    // The left (+X) or right half of the lower face, a little over the mid-line.
+    let left_lower: fn(&Landmarks, Vec3) -> bool =
+        |l, p| p.x > -0.012 && p.y < l.left_eye.y - 0.015;
+    let right_lower: fn(&Landmarks, Vec3) -> bool =
+        |l, p| p.x < 0.012 && p.y < l.left_eye.y - 0.015;
+    let left_mouth: fn(&Landmarks, Vec3) -> bool =
+        |l, p| p.x > -0.012 && (p - l.mouth).length() < 0.035;
+    let right_mouth: fn(&Landmarks, Vec3) -> bool =
+        |l, p| p.x < 0.012 && (p - l.mouth).length() < 0.035;
+    // The cheek and the lower lid above it, on one side.
+    let left_cheek: fn(&Landmarks, Vec3) -> bool =
+        |l, p| p.x > 0.005 && p.y < l.left_eye.y + 0.005 && p.y > l.mouth.y;
+    let right_cheek: fn(&Landmarks, Vec3) -> bool =
+        |l, p| p.x < -0.005 && p.y < l.right_eye.y + 0.005 && p.y > l.mouth.y;
+    let left_nose: fn(&Landmarks, Vec3) -> bool =
+        |l, p| p.x > -0.008 && p.x < 0.035 && p.y > l.mouth.y && p.y < l.left_eye.y;
+    let right_nose: fn(&Landmarks, Vec3) -> bool =
+        |l, p| p.x < 0.008 && p.x > -0.035 && p.y > l.mouth.y && p.y < l.right_eye.y;
     vec![
+        e("eyeBlinkLeft", near_left_eye, Vec3::NEG_Y, 0.006),
+        e("eyeLookDownLeft", near_left_eye, Vec3::NEG_Y, 0.002),
+        e("eyeLookInLeft", near_left_eye, Vec3::NEG_X, 0.001),
+        e("eyeLookOutLeft", near_left_eye, Vec3::X, 0.001),
+        e("eyeLookUpLeft", near_left_eye, Vec3::Y, 0.0015),
+        e("eyeSquintLeft", near_left_eye, squint, 0.002),
+        e(
+            "eyeWideLeft",
+            |l, p| (p - l.left_eye).length() < 0.035,
+            Vec3::Y,
+            0.002,
+        ),
+        e("eyeBlinkRight", near_right_eye, Vec3::NEG_Y, 0.006),
+        e("eyeLookDownRight", near_right_eye, Vec3::NEG_Y, 0.002),
+        e("eyeLookInRight", near_right_eye, Vec3::X, 0.001),
+        e("eyeLookOutRight", near_right_eye, Vec3::NEG_X, 0.001),
+        e("eyeLookUpRight", near_right_eye, Vec3::Y, 0.0015),
+        e("eyeSquintRight", near_right_eye, squint, 0.002),
+        e(
+            "eyeWideRight",
+            |l, p| (p - l.right_eye).length() < 0.035,
+            Vec3::Y,
+            0.002,
+        ),
+        e("jawForward", lower_face, Vec3::Z, 0.004),
+        e("jawLeft", lower_face, Vec3::X, 0.004),
+        e("jawRight", lower_face, Vec3::NEG_X, 0.004),
         e("jawOpen", lower_face, Vec3::NEG_Y, 0.01),
         e("mouthClose", near_mouth, Vec3::Y, 0.005),
-        e(
-            "eyeBlinkLeft",
-            |l, p| (p - l.left_eye).length() < 0.03,
-            Vec3::NEG_Y,
-            0.006,
-        ),
-        e(
-            "eyeBlinkRight",
-            |l, p| (p - l.right_eye).length() < 0.03,
-            Vec3::NEG_Y,
-            0.006,
-        ),
+        e("mouthFunnel", near_mouth, Vec3::Z, 0.004),
+        e("mouthPucker", near_mouth, Vec3::Z, 0.004),
+        e("mouthLeft", near_mouth, Vec3::X, 0.003),
+        e("mouthRight", near_mouth, Vec3::NEG_X, 0.003),
         e(
             "mouthSmileLeft",
             |l, p| p.x > -0.012 && p.y < l.left_eye.y,
@@ -99,26 +140,22 @@ fn expectations() -> Vec<Expectation> {
             Vec3::Y,
             0.004,
         ),
-        e("mouthFunnel", near_mouth, Vec3::Z, 0.004),
-        e("mouthPucker", near_mouth, Vec3::Z, 0.004),
-        e(
-            "mouthStretchLeft",
-            |l, p| p.x > -0.012 && p.y < l.left_eye.y - 0.015,
-            Vec3::X,
-            0.003,
-        ),
-        e(
-            "mouthStretchRight",
-            |l, p| p.x < 0.012 && p.y < l.left_eye.y - 0.015,
-            Vec3::NEG_X,
-            0.003,
-        ),
-        e(
-            "browInnerUp",
-            |l, p| p.y > l.left_eye.y - 0.005 && p.x.abs() < 0.04,
-            Vec3::Y,
-            0.003,
-        ),
+        e("mouthFrownLeft", left_lower, Vec3::NEG_Y, 0.003),
+        e("mouthFrownRight", right_lower, Vec3::NEG_Y, 0.003),
+        e("mouthDimpleLeft", left_lower, Vec3::NEG_Z, 0.002),
+        e("mouthDimpleRight", right_lower, Vec3::NEG_Z, 0.002),
+        e("mouthStretchLeft", left_lower, Vec3::X, 0.003),
+        e("mouthStretchRight", right_lower, Vec3::NEG_X, 0.003),
+        e("mouthRollLower", near_mouth, Vec3::NEG_Z, 0.002),
+        e("mouthRollUpper", near_mouth, Vec3::NEG_Z, 0.002),
+        e("mouthShrugLower", lower_face, Vec3::Y, 0.002),
+        e("mouthShrugUpper", near_mouth, Vec3::Y, 0.002),
+        e("mouthPressLeft", left_mouth, Vec3::NEG_Z, 0.0015),
+        e("mouthPressRight", right_mouth, Vec3::NEG_Z, 0.0015),
+        e("mouthLowerDownLeft", left_lower, Vec3::NEG_Y, 0.003),
+        e("mouthLowerDownRight", right_lower, Vec3::NEG_Y, 0.003),
+        e("mouthUpperUpLeft", left_mouth, Vec3::Y, 0.003),
+        e("mouthUpperUpRight", right_mouth, Vec3::Y, 0.003),
         e(
             "browDownLeft",
             |l, p| p.x > -0.003 && p.y > l.left_eye.y - 0.012,
@@ -130,6 +167,12 @@ fn expectations() -> Vec<Expectation> {
             |l, p| p.x < 0.003 && p.y > l.right_eye.y - 0.012,
             Vec3::NEG_Y,
             0.0025,
+        ),
+        e(
+            "browInnerUp",
+            |l, p| p.y > l.left_eye.y - 0.005 && p.x.abs() < 0.04,
+            Vec3::Y,
+            0.003,
         ),
         e(
             "browOuterUpLeft",
@@ -144,22 +187,20 @@ fn expectations() -> Vec<Expectation> {
             0.003,
         ),
         e(
-            "eyeWideLeft",
-            |l, p| (p - l.left_eye).length() < 0.035,
-            Vec3::Y,
-            0.002,
-        ),
-        e(
-            "eyeWideRight",
-            |l, p| (p - l.right_eye).length() < 0.035,
-            Vec3::Y,
-            0.002,
-        ),
-        e(
             "cheekPuff",
             |l, p| p.y < l.left_eye.y && p.y > l.chin.y,
             Vec3::Z,
             0.004,
+        ),
+        e("cheekSquintLeft", left_cheek, Vec3::Y, 0.002),
+        e("cheekSquintRight", right_cheek, Vec3::Y, 0.002),
+        e("noseSneerLeft", left_nose, Vec3::Y, 0.002),
+        e("noseSneerRight", right_nose, Vec3::Y, 0.002),
+        e(
+            "tongueOut",
+            |l, p| (p - l.mouth).length() < 0.05,
+            Vec3::Z,
+            0.015,
         ),
         e("aa", lower_face, Vec3::NEG_Y, 0.008),
         e("ih", lower_face, Vec3::NEG_Y, 0.003),
@@ -167,6 +208,13 @@ fn expectations() -> Vec<Expectation> {
         e("ee", lower_face, Vec3::NEG_Y, 0.003),
         e("oh", lower_face, Vec3::NEG_Y, 0.005),
     ]
+}
+
+#[test]
+fn the_first_targets_are_the_52_arkit_blendshapes_in_order() {
+    let model = load();
+    assert_eq!(&model.target_names[..52], &ARKIT_BLENDSHAPES[..]);
+    assert_eq!(&model.target_names[52..], ["aa", "ih", "ou", "ee", "oh"]);
 }
 
 #[test]
@@ -270,6 +318,30 @@ fn one_sided_targets_leave_the_other_side_alone() {
         ("browOuterUpRight", -1.0),
         ("mouthSmileLeft", 1.0),
         ("mouthSmileRight", -1.0),
+        ("eyeLookDownLeft", 1.0),
+        ("eyeLookDownRight", -1.0),
+        ("eyeLookUpLeft", 1.0),
+        ("eyeLookUpRight", -1.0),
+        ("eyeLookInLeft", 1.0),
+        ("eyeLookInRight", -1.0),
+        ("eyeLookOutLeft", 1.0),
+        ("eyeLookOutRight", -1.0),
+        ("eyeSquintLeft", 1.0),
+        ("eyeSquintRight", -1.0),
+        ("mouthFrownLeft", 1.0),
+        ("mouthFrownRight", -1.0),
+        ("mouthDimpleLeft", 1.0),
+        ("mouthDimpleRight", -1.0),
+        ("mouthPressLeft", 1.0),
+        ("mouthPressRight", -1.0),
+        ("mouthLowerDownLeft", 1.0),
+        ("mouthLowerDownRight", -1.0),
+        ("mouthUpperUpLeft", 1.0),
+        ("mouthUpperUpRight", -1.0),
+        ("cheekSquintLeft", 1.0),
+        ("cheekSquintRight", -1.0),
+        ("noseSneerLeft", 1.0),
+        ("noseSneerRight", -1.0),
     ] {
         let own = largest_where(&model, target, |_, p| p.x * sign > 0.012);
         let other = largest_where(&model, target, |_, p| p.x * sign < -0.012);
