@@ -8,6 +8,7 @@
 //! - [`Morpher`]: sparse CPU morph blending.
 //! - [`Config`] and [`Rig`]: face parameters → bone rotations and morph weights, from kamen's
 //!   config format, the thesis's format, or defaults by VRM metadata and common names.
+//! - [`spring`]: VRM spring bones (hair and clothes that swing), simulated at a fixed step.
 //! - [`Timeline`]: the jitter buffer interpolating received frames to the render rate.
 
 mod accessor;
@@ -17,6 +18,7 @@ pub mod load;
 pub mod mapping;
 pub mod morph;
 pub mod skeleton;
+pub mod spring;
 pub mod vrm;
 
 pub use config::{Config, ConfigError};

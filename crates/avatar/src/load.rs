@@ -10,6 +10,7 @@ use serde_json::Value;
 
 use crate::LoadError;
 use crate::accessor::{read_f32, read_u32};
+use crate::spring::SpringBones;
 use crate::vrm::{self, Expression, Humanoid};
 
 /// Required extensions kamen renders correctly.
@@ -138,6 +139,8 @@ pub struct Avatar {
     pub facing: Quat,
     pub humanoid: Humanoid,
     pub expressions: Vec<Expression>,
+    /// VRM spring bones (none for plain glTF).
+    pub springs: SpringBones,
 }
 
 /// Lists the external files (buffers, images) a `.gltf` refers to, so the caller can fetch them
@@ -375,6 +378,7 @@ impl Avatar {
         }
 
         let (format, humanoid, expressions) = vrm::parse(&json, &nodes, &meshes)?;
+        let springs = SpringBones::parse(&json, &nodes)?;
         let facing = if format == Format::Vrm0 {
             Quat::from_rotation_y(std::f32::consts::PI)
         } else {
@@ -391,6 +395,7 @@ impl Avatar {
             facing,
             humanoid,
             expressions,
+            springs,
         })
     }
 
