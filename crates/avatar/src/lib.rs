@@ -8,15 +8,21 @@
 //! - [`Morpher`]: sparse CPU morph blending.
 //! - [`Config`] and [`Rig`]: face parameters → bone rotations and morph weights, from kamen's
 //!   config format, the thesis's format, or defaults by VRM metadata and common names.
+//! - [`vrm`], [`expression`], [`look_at`], [`constraint`], [`mtoon`]: VRM 1.0 / 0.x expressions
+//!   with their overrides and binds, lookAt, node constraints, MToon material parameters.
 //! - [`spring`]: VRM spring bones (hair and clothes that swing), simulated at a fixed step.
 //! - [`Timeline`]: the jitter buffer interpolating received frames to the render rate.
 
 mod accessor;
 pub mod config;
+pub mod constraint;
+pub mod expression;
 pub mod face;
 pub mod load;
+pub mod look_at;
 pub mod mapping;
 pub mod morph;
+pub mod mtoon;
 pub mod skeleton;
 pub mod spring;
 pub mod vrm;

@@ -10,6 +10,9 @@ use serde_json::Value;
 
 use crate::LoadError;
 use crate::accessor::{read_f32, read_u32};
+use crate::constraint::{self, Constraint};
+use crate::look_at::LookAt;
+use crate::mtoon::{self, MToon, TextureRef};
 use crate::spring::SpringBones;
 use crate::vrm::{self, Expression, Humanoid};
 
@@ -101,6 +104,8 @@ pub struct Material {
     pub alpha_mode: AlphaMode,
     pub alpha_cutoff: f32,
     pub unlit: bool,
+    /// VRM's toon material, when the file uses it for this material.
+    pub mtoon: Option<Box<MToon>>,
 }
 
 /// A decoded image, RGBA8, rows from the top.
@@ -141,6 +146,9 @@ pub struct Avatar {
     pub expressions: Vec<Expression>,
     /// VRM spring bones (none for plain glTF).
     pub springs: SpringBones,
+    pub look_at: Option<LookAt>,
+    /// VRM node constraints, in evaluation order.
+    pub constraints: Vec<Constraint>,
 }
 
 /// Lists the external files (buffers, images) a `.gltf` refers to, so the caller can fetch them
@@ -275,36 +283,27 @@ impl Avatar {
 
         let mut images = Vec::new();
         let mut image_slots: HashMap<usize, usize> = HashMap::new();
+        // A glTF texture's image, decoded once however many materials sample it.
+        let mut texture_image = |texture: usize| -> Result<usize, LoadError> {
+            let source = json["textures"][texture]["source"]
+                .as_u64()
+                .or_else(|| json["textures"][texture]["extensions"]["EXT_texture_webp"]["source"].as_u64())
+                .map(|s| s as usize)
+                .ok_or_else(|| LoadError::Invalid(format!("texture {texture} has no image source")))?;
+            if let Some(&slot) = image_slots.get(&source) {
+                return Ok(slot);
+            }
+            images.push(decode_image(&gltf, source, &buffers, resources)?);
+            image_slots.insert(source, images.len() - 1);
+            Ok(images.len() - 1)
+        };
         let mut materials = Vec::new();
         for material in gltf.materials() {
             let pbr = material.pbr_metallic_roughness();
             let (base_color_image, base_color_transform, base_color_uv_set) =
                 match pbr.base_color_texture() {
                     Some(info) => {
-                        let texture = info.texture();
-                        let source = texture
-                            .source()
-                            .map(|s| s.index())
-                            .or_else(|| {
-                                json["textures"][texture.index()]["extensions"]["EXT_texture_webp"]
-                                    ["source"]
-                                    .as_u64()
-                                    .map(|s| s as usize)
-                            })
-                            .ok_or_else(|| {
-                                LoadError::Invalid(format!(
-                                    "texture {} has no image source",
-                                    texture.index()
-                                ))
-                            })?;
-                        let slot = match image_slots.get(&source) {
-                            Some(&slot) => slot,
-                            None => {
-                                images.push(decode_image(&gltf, source, &buffers, resources)?);
-                                image_slots.insert(source, images.len() - 1);
-                                images.len() - 1
-                            }
-                        };
+                        let slot = texture_image(info.texture().index())?;
                         let transform = info.texture_transform();
                         let uv_set = transform
                             .as_ref()
@@ -329,8 +328,23 @@ impl Avatar {
                 },
                 alpha_cutoff: material.alpha_cutoff().unwrap_or(0.5),
                 unlit: material.unlit(),
+                mtoon: None,
             });
         }
+        mtoon::parse(&json, &mut materials, &mut |info: &Value| {
+            let texture = info["index"]
+                .as_u64()
+                .ok_or_else(|| LoadError::Invalid(format!("a material names a texture without index: {info}")))?;
+            let transform = &info["extensions"]["KHR_texture_transform"];
+            Ok(TextureRef {
+                image: texture_image(texture as usize)?,
+                transform: json_uv_transform(transform),
+                uv_set: transform["texCoord"]
+                    .as_u64()
+                    .or(info["texCoord"].as_u64())
+                    .unwrap_or(0) as u32,
+            })
+        })?;
 
         let meshes = gltf
             .meshes()
@@ -377,8 +391,10 @@ impl Avatar {
             }
         }
 
-        let (format, humanoid, expressions) = vrm::parse(&json, &nodes, &meshes)?;
+        let (format, humanoid, expressions) = vrm::parse(&json, &nodes, &meshes, &materials)?;
         let springs = SpringBones::parse(&json, &nodes)?;
+        let look_at = LookAt::parse(&json);
+        let constraints = constraint::parse(&json, &nodes)?;
         let facing = if format == Format::Vrm0 {
             Quat::from_rotation_y(std::f32::consts::PI)
         } else {
@@ -396,6 +412,8 @@ impl Avatar {
             humanoid,
             expressions,
             springs,
+            look_at,
+            constraints,
         })
     }
 
@@ -497,10 +515,30 @@ fn decode_image(
 
 /// KHR_texture_transform's matrix: translation · rotation · scale, as its specification's GLSL.
 fn uv_transform(t: &gltf::texture::TextureTransform) -> Mat3 {
-    let (sin, cos) = t.rotation().sin_cos();
-    Mat3::from_translation(Vec2::from(t.offset()))
+    transform_matrix(Vec2::from(t.offset()), t.rotation(), Vec2::from(t.scale()))
+}
+
+fn transform_matrix(offset: Vec2, rotation: f32, scale: Vec2) -> Mat3 {
+    let (sin, cos) = rotation.sin_cos();
+    Mat3::from_translation(offset)
         * Mat3::from_cols(Vec3::new(cos, sin, 0.0), Vec3::new(-sin, cos, 0.0), Vec3::Z)
-        * Mat3::from_scale(Vec2::from(t.scale()))
+        * Mat3::from_scale(scale)
+}
+
+/// The same from the extension's JSON (identity where it is absent).
+fn json_uv_transform(t: &Value) -> Mat3 {
+    let pair = |key: &str, default: f32| {
+        let v = &t[key];
+        Vec2::new(
+            v[0].as_f64().map_or(default, |x| x as f32),
+            v[1].as_f64().map_or(default, |x| x as f32),
+        )
+    };
+    transform_matrix(
+        pair("offset", 0.0),
+        t["rotation"].as_f64().unwrap_or(0.0) as f32,
+        pair("scale", 1.0),
+    )
 }
 
 fn load_mesh(
