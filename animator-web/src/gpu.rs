@@ -36,7 +36,7 @@ struct SkinBuffers {
 }
 
 impl SkinnedGeometry {
-    fn new(context: &Context, prim: &kamen_avatar::load::Primitive, joint_count: usize) -> Self {
+    fn new(context: &Context, prim: &kamen_avatar::model::Primitive, joint_count: usize) -> Self {
         let positions: Vec<Vec3> = prim.positions.iter().map(|p| v3(*p)).collect();
         let normals: Vec<Vec3> = prim.normals.iter().map(|n| v3(*n)).collect();
         let uvs: Vec<Vec2> = match &prim.uvs {

@@ -3,7 +3,7 @@
 //! alpha modes (`MASK` discards below the cutoff) and the base colour texture's
 //! `KHR_texture_transform`.
 
-use kamen_avatar::load::{AlphaMode, Image, Material as AvatarMaterial};
+use kamen_avatar::model::{AlphaMode, Image, Material as AvatarMaterial};
 use three_d::*;
 
 /// A material and whether it is drawn after the opaque ones (blended).

@@ -1,9 +1,11 @@
 //! Reads glTF accessors of any component type (so `KHR_mesh_quantization` files work), with
-//! byte strides, normalization and sparse substitution, bounds-checked.
+//! byte strides, normalization and sparse substitution, bounds-checked, straight into the typed
+//! array the caller keeps; every array is charged to the file's [`Budget`] before it exists.
 
 use gltf::accessor::{DataType, sparse::IndexType};
 
 use crate::LoadError;
+use crate::budget::Budget;
 
 fn component_size(data_type: DataType) -> usize {
     match data_type {
@@ -68,18 +70,39 @@ fn broken(index: usize, problem: &str) -> LoadError {
     LoadError::Invalid(format!("accessor {index}: {problem}"))
 }
 
-/// All components of an accessor as `f64`, `count × components` values, element after element.
-pub(crate) fn read(
+fn type_name(components: usize) -> &'static str {
+    match components {
+        1 => "SCALAR",
+        2 => "VEC2",
+        3 => "VEC3",
+        4 => "VEC4",
+        9 => "MAT3",
+        16 => "MAT4",
+        _ => "values",
+    }
+}
+
+/// The `count` elements of an accessor with `N` components, each turned into a `T` by
+/// `convert` (given the components as `f64`, exact for every glTF component type).
+pub(crate) fn decode<T, const N: usize>(
     accessor: &gltf::Accessor,
     buffers: &[Vec<u8>],
-) -> Result<(Vec<f64>, usize), LoadError> {
+    budget: &mut Budget,
+    convert: impl Fn([f64; N]) -> T,
+) -> Result<Vec<T>, LoadError> {
     let components = accessor.dimensions().multiplicity();
+    let index = accessor.index();
+    if components != N {
+        return Err(broken(
+            index,
+            &format!("has {components} components, expected {N}"),
+        ));
+    }
     let count = accessor.count();
     let data_type = accessor.data_type();
     let normalized = accessor.normalized();
     let size = component_size(data_type);
-    let index = accessor.index();
-    let total = count
+    count
         .checked_mul(components)
         .filter(|&total| accessor.view().is_some() || total <= MAX_VALUES_WITHOUT_DATA)
         .ok_or_else(|| {
@@ -88,7 +111,7 @@ pub(crate) fn read(
                 &format!("declares {count} elements without their data"),
             )
         })?;
-    // Bounds first: the allocation below is only as large as data the file really holds.
+    // Bounds first: nothing is allocated for data the file does not hold.
     let view = match accessor.view() {
         Some(view) => {
             let bytes = slice(buffers, &view, index)?;
@@ -101,39 +124,40 @@ pub(crate) fn read(
         }
         None => None,
     };
-    let mut values = vec![0.0; total];
-    if let Some((bytes, stride, start)) = view {
-        for (element, chunk) in values.chunks_mut(components).enumerate() {
-            let base = start + element * stride;
-            for (c, value) in chunk.iter_mut().enumerate() {
-                let at = base + c * size;
-                *value = read_component(&bytes[at..at + size], data_type, normalized);
-            }
-        }
-    }
+    budget.charge_array::<T>(count, || {
+        format!("accessor {index} ({count} × {})", type_name(components))
+    })?;
+    let element = |bytes: &[u8], base: usize| -> [f64; N] {
+        std::array::from_fn(|c| {
+            let at = base + c * size;
+            read_component(&bytes[at..at + size], data_type, normalized)
+        })
+    };
+    let mut values: Vec<T> = match view {
+        Some((bytes, stride, start)) => (0..count)
+            .map(|e| convert(element(bytes, start + e * stride)))
+            .collect(),
+        None => (0..count).map(|_| convert([0.0; N])).collect(),
+    };
     if let Some(sparse) = accessor.sparse() {
         let n = sparse.count();
         let indices = sparse.indices();
         let index_bytes = slice(buffers, &indices.view(), index)?;
-        let index_size = match indices.index_type() {
-            IndexType::U8 => 1,
-            IndexType::U16 => 2,
-            IndexType::U32 => 4,
-        };
-        let index_type = match indices.index_type() {
-            IndexType::U8 => DataType::U8,
-            IndexType::U16 => DataType::U16,
-            IndexType::U32 => DataType::U32,
+        let (index_size, index_type) = match indices.index_type() {
+            IndexType::U8 => (1, DataType::U8),
+            IndexType::U16 => (2, DataType::U16),
+            IndexType::U32 => (4, DataType::U32),
         };
         let value_bytes = slice(buffers, &sparse.values().view(), index)?;
         let index_start = indices.offset();
         let value_start = sparse.values().offset();
+        let element_size = components * size;
         if !fits(index_start, n, index_size, index_size, index_bytes.len())
             || !fits(
                 value_start,
                 n,
-                components * size,
-                components * size,
+                element_size,
+                element_size,
                 value_bytes.len(),
             )
         {
@@ -143,42 +167,29 @@ pub(crate) fn read(
             let at = index_start + i * index_size;
             let target =
                 read_component(&index_bytes[at..at + index_size], index_type, false) as usize;
-            if target >= count {
-                return Err(broken(index, "a sparse index is out of range"));
-            }
-            for c in 0..components {
-                let at = value_start + (i * components + c) * size;
-                values[target * components + c] =
-                    read_component(&value_bytes[at..at + size], data_type, normalized);
-            }
+            let slot = values
+                .get_mut(target)
+                .ok_or_else(|| broken(index, "a sparse index is out of range"))?;
+            *slot = convert(element(value_bytes, value_start + i * element_size));
         }
     }
-    Ok((values, components))
+    Ok(values)
 }
 
-/// An accessor as fixed-size `f32` elements; fails if it has another number of components.
+/// An accessor as `N` `f32` components per element.
 pub(crate) fn read_f32<const N: usize>(
     accessor: &gltf::Accessor,
     buffers: &[Vec<u8>],
+    budget: &mut Budget,
 ) -> Result<Vec<[f32; N]>, LoadError> {
-    let (values, components) = read(accessor, buffers)?;
-    if components != N {
-        return Err(broken(
-            accessor.index(),
-            &format!("has {components} components, expected {N}"),
-        ));
-    }
-    Ok(values
-        .chunks_exact(N)
-        .map(|c| std::array::from_fn(|i| c[i] as f32))
-        .collect())
+    decode(accessor, buffers, budget, |v: [f64; N]| v.map(|x| x as f32))
 }
 
-/// A scalar or vector integer accessor (indices, joints) as `u32`.
+/// A scalar integer accessor (indices) as `u32`.
 pub(crate) fn read_u32(
     accessor: &gltf::Accessor,
     buffers: &[Vec<u8>],
+    budget: &mut Budget,
 ) -> Result<Vec<u32>, LoadError> {
-    let (values, _) = read(accessor, buffers)?;
-    Ok(values.into_iter().map(|v| v as u32).collect())
+    decode(accessor, buffers, budget, |[v]: [f64; 1]| v as u32)
 }

@@ -11,18 +11,24 @@
 //! - [`Timeline`]: the jitter buffer interpolating received frames to the render rate.
 
 mod accessor;
+mod budget;
 pub mod config;
 pub mod face;
 pub mod load;
 pub mod mapping;
+mod material;
+mod mesh;
+pub mod model;
 pub mod morph;
 pub mod skeleton;
 pub mod vrm;
 
+pub use budget::{DEFAULT_BUDGET_BYTES, LoadOptions};
 pub use config::{Config, ConfigError};
 pub use face::{Applied, Face, Param, Timeline};
-pub use load::{Avatar, Format, external_uris};
+pub use load::external_uris;
 pub use mapping::{Rig, Role, find_bone};
+pub use model::{Avatar, Format};
 pub use morph::Morpher;
 pub use skeleton::{Pose, head_bounds, joint_matrices, world_matrices};
 
@@ -42,4 +48,6 @@ pub enum LoadError {
     MissingResource(String),
     #[error("cannot decode {0}")]
     Image(String),
+    #[error("too big to load: {0}")]
+    TooBig(String),
 }

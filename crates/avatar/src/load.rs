@@ -4,13 +4,16 @@
 use std::collections::HashMap;
 
 use base64::Engine as _;
-use glam::{Mat3, Mat4, Quat, Vec2, Vec3};
-use gltf::mesh::Mode;
+use glam::{Mat4, Quat, Vec3};
 use serde_json::Value;
 
 use crate::LoadError;
-use crate::accessor::{read_f32, read_u32};
-use crate::vrm::{self, Expression, Humanoid};
+use crate::accessor::read_f32;
+use crate::budget::{Budget, LoadOptions};
+use crate::material::MaterialReader;
+use crate::mesh::MeshReader;
+use crate::model::{Avatar, Format, Node, Skin};
+use crate::vrm;
 
 /// Required extensions kamen renders correctly.
 pub const SUPPORTED_REQUIRED_EXTENSIONS: &[&str] = &[
@@ -19,126 +22,6 @@ pub const SUPPORTED_REQUIRED_EXTENSIONS: &[&str] = &[
     "KHR_materials_unlit",
     "KHR_texture_transform",
 ];
-
-/// A scene node with its rest transform.
-#[derive(Debug, Clone)]
-pub struct Node {
-    pub name: String,
-    pub parent: Option<usize>,
-    pub children: Vec<usize>,
-    pub translation: Vec3,
-    pub rotation: Quat,
-    pub scale: Vec3,
-    pub mesh: Option<usize>,
-    pub skin: Option<usize>,
-}
-
-impl Node {
-    pub fn local_matrix(&self, rotation: Quat) -> Mat4 {
-        Mat4::from_scale_rotation_translation(self.scale, rotation, self.translation)
-    }
-}
-
-/// One sparse morph target of a primitive: only the vertices it moves.
-#[derive(Debug, Clone, Default)]
-pub struct MorphTarget {
-    pub vertices: Vec<u32>,
-    pub positions: Vec<Vec3>,
-    /// Normal deltas for the same vertices (zero where the file has none).
-    pub normals: Vec<Vec3>,
-}
-
-/// A triangle list with everything the renderer needs.
-#[derive(Debug, Clone)]
-pub struct Primitive {
-    pub positions: Vec<Vec3>,
-    pub normals: Vec<Vec3>,
-    pub uvs: Option<Vec<[f32; 2]>>,
-    /// Joint indices (into the node's skin) and weights, four per vertex; empty if unskinned.
-    pub joints: Vec<[u16; 4]>,
-    pub weights: Vec<[f32; 4]>,
-    pub indices: Vec<u32>,
-    pub material: Option<usize>,
-    pub targets: Vec<MorphTarget>,
-}
-
-/// A glTF mesh: primitives sharing one set of morph weights.
-#[derive(Debug, Clone)]
-pub struct Mesh {
-    pub name: String,
-    pub primitives: Vec<Primitive>,
-    /// Morph target names (`mesh.extras.targetNames`), `target<i>` where missing.
-    pub target_names: Vec<String>,
-    pub default_weights: Vec<f32>,
-}
-
-#[derive(Debug, Clone)]
-pub struct Skin {
-    pub joints: Vec<usize>,
-    pub inverse_bind_matrices: Vec<Mat4>,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum AlphaMode {
-    Opaque,
-    Mask,
-    Blend,
-}
-
-#[derive(Debug, Clone)]
-pub struct Material {
-    pub name: String,
-    pub base_color: [f32; 4],
-    /// Index into [`Avatar::images`].
-    pub base_color_image: Option<usize>,
-    /// `KHR_texture_transform` of the base colour texture, on glTF's UV coordinates
-    /// (`T · R · S`, identity without the extension).
-    pub base_color_transform: Mat3,
-    /// The `TEXCOORD_n` set the base colour texture reads.
-    pub base_color_uv_set: u32,
-    pub double_sided: bool,
-    pub alpha_mode: AlphaMode,
-    pub alpha_cutoff: f32,
-    pub unlit: bool,
-}
-
-/// A decoded image, RGBA8, rows from the top.
-#[derive(Clone)]
-pub struct Image {
-    pub width: u32,
-    pub height: u32,
-    pub rgba: Vec<u8>,
-}
-
-impl std::fmt::Debug for Image {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "Image({}x{})", self.width, self.height)
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Format {
-    Gltf,
-    Vrm0,
-    Vrm1,
-}
-
-/// A loaded avatar, independent of the GPU.
-#[derive(Debug, Clone)]
-pub struct Avatar {
-    pub format: Format,
-    pub nodes: Vec<Node>,
-    /// Root nodes of the displayed scene.
-    pub roots: Vec<usize>,
-    pub meshes: Vec<Mesh>,
-    pub skins: Vec<Skin>,
-    pub materials: Vec<Material>,
-    pub images: Vec<Image>,
-    /// Applied above the roots so the avatar faces +Z (VRM 0.x faces −Z).
-    pub facing: Quat,
-    pub humanoid: Humanoid,
-    pub expressions: Vec<Expression>,
-}
 
 /// Lists the external files (buffers, images) a `.gltf` refers to, so the caller can fetch them
 /// before [`Avatar::load`]. `data:` URIs and the GLB chunk need nothing.
@@ -175,7 +58,7 @@ fn decode_data_uri(uri: &str) -> Option<Vec<u8>> {
     base64::engine::general_purpose::STANDARD.decode(data).ok()
 }
 
-fn resolve_uri(
+pub(crate) fn resolve_uri(
     uri: &str,
     resources: &HashMap<String, Vec<u8>>,
     what: &str,
@@ -191,9 +74,18 @@ fn resolve_uri(
 }
 
 impl Avatar {
-    /// Loads a `.glb`, `.vrm` or `.gltf` from memory; `resources` holds the external files named
-    /// by [`external_uris`].
+    /// Loads a `.glb`, `.vrm` or `.gltf` from memory with the default [`LoadOptions`];
+    /// `resources` holds the external files named by [`external_uris`].
     pub fn load(bytes: &[u8], resources: &HashMap<String, Vec<u8>>) -> Result<Avatar, LoadError> {
+        Avatar::load_with(bytes, resources, &LoadOptions::default())
+    }
+
+    /// Loads an avatar within `options.budget_bytes` of decoded data.
+    pub fn load_with(
+        bytes: &[u8],
+        resources: &HashMap<String, Vec<u8>>,
+        options: &LoadOptions,
+    ) -> Result<Avatar, LoadError> {
         let json = json_value(bytes)?;
         let unsupported: Vec<String> = json["extensionsRequired"]
             .as_array()
@@ -208,7 +100,9 @@ impl Avatar {
         }
         let gltf = gltf::Gltf::from_slice_without_validation(bytes)
             .map_err(|e| LoadError::Invalid(e.to_string()))?;
+        check_position_accessors(&json)?;
         validate(&gltf)?;
+        let mut budget = Budget::new(options.budget_bytes);
 
         let buffers = gltf
             .buffers()
@@ -233,105 +127,25 @@ impl Avatar {
             })
             .collect::<Result<Vec<_>, _>>()?;
 
-        let mut nodes: Vec<Node> = gltf
-            .nodes()
-            .map(|node| {
-                let (t, r, s) = node.transform().decomposed();
-                Node {
-                    name: node
-                        .name()
-                        .map(str::to_string)
-                        .unwrap_or_else(|| format!("node{}", node.index())),
-                    parent: None,
-                    children: node.children().map(|c| c.index()).collect(),
-                    translation: Vec3::from(t),
-                    rotation: Quat::from_array(r).normalize(),
-                    scale: Vec3::from(s),
-                    mesh: node.mesh().map(|m| m.index()),
-                    skin: node.skin().map(|s| s.index()),
-                }
-            })
-            .collect();
-        for i in 0..nodes.len() {
-            for c in nodes[i].children.clone() {
-                if nodes[c].parent.is_some() || c == i {
-                    return Err(LoadError::Invalid(format!(
-                        "node {c} has two parents or is its own child"
-                    )));
-                }
-                nodes[c].parent = Some(i);
-            }
-        }
-        check_acyclic(&nodes)?;
+        let (nodes, node_order) = hierarchy(&gltf, &mut budget)?;
         let roots = match gltf.default_scene().or_else(|| gltf.scenes().next()) {
-            Some(scene) => scene.nodes().map(|n| n.index()).collect(),
+            Some(scene) => scene_roots(&scene, &nodes)?,
             None => (0..nodes.len())
                 .filter(|&i| nodes[i].parent.is_none())
                 .collect(),
         };
 
-        let mut images = Vec::new();
-        let mut image_slots: HashMap<usize, usize> = HashMap::new();
-        let mut materials = Vec::new();
-        for material in gltf.materials() {
-            let pbr = material.pbr_metallic_roughness();
-            let (base_color_image, base_color_transform, base_color_uv_set) =
-                match pbr.base_color_texture() {
-                    Some(info) => {
-                        let texture = info.texture();
-                        let source = texture
-                            .source()
-                            .map(|s| s.index())
-                            .or_else(|| {
-                                json["textures"][texture.index()]["extensions"]["EXT_texture_webp"]
-                                    ["source"]
-                                    .as_u64()
-                                    .map(|s| s as usize)
-                            })
-                            .ok_or_else(|| {
-                                LoadError::Invalid(format!(
-                                    "texture {} has no image source",
-                                    texture.index()
-                                ))
-                            })?;
-                        let slot = match image_slots.get(&source) {
-                            Some(&slot) => slot,
-                            None => {
-                                images.push(decode_image(&gltf, source, &buffers, resources)?);
-                                image_slots.insert(source, images.len() - 1);
-                                images.len() - 1
-                            }
-                        };
-                        let transform = info.texture_transform();
-                        let uv_set = transform
-                            .as_ref()
-                            .and_then(|t| t.tex_coord())
-                            .unwrap_or(info.tex_coord());
-                        let matrix = transform.map_or(Mat3::IDENTITY, |t| uv_transform(&t));
-                        (Some(slot), matrix, uv_set)
-                    }
-                    None => (None, Mat3::IDENTITY, 0),
-                };
-            materials.push(Material {
-                name: material.name().unwrap_or("").to_string(),
-                base_color: pbr.base_color_factor(),
-                base_color_image,
-                base_color_transform,
-                base_color_uv_set,
-                double_sided: material.double_sided(),
-                alpha_mode: match material.alpha_mode() {
-                    gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
-                    gltf::material::AlphaMode::Mask => AlphaMode::Mask,
-                    gltf::material::AlphaMode::Blend => AlphaMode::Blend,
-                },
-                alpha_cutoff: material.alpha_cutoff().unwrap_or(0.5),
-                unlit: material.unlit(),
-            });
-        }
+        let mut material_reader = MaterialReader::new(&gltf, &json, &buffers, resources);
+        let materials = gltf
+            .materials()
+            .map(|material| material_reader.material(&material, &mut budget))
+            .collect::<Result<Vec<_>, _>>()?;
+        let images = material_reader.images;
 
+        let mut mesh_reader = MeshReader::new(&buffers, &mut budget);
         let meshes = gltf
             .meshes()
-            .map(|mesh| load_mesh(&mesh, &json, &buffers, &materials))
+            .map(|mesh| mesh_reader.mesh(&mesh, &json, &materials))
             .collect::<Result<Vec<_>, _>>()?;
 
         let skins = gltf
@@ -339,11 +153,16 @@ impl Avatar {
             .map(|skin| {
                 let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
                 let inverse_bind_matrices = match skin.inverse_bind_matrices() {
-                    Some(accessor) => read_f32::<16>(&accessor, &buffers)?
+                    Some(accessor) => read_f32::<16>(&accessor, &buffers, &mut budget)?
                         .iter()
                         .map(Mat4::from_cols_array)
                         .collect(),
-                    None => vec![Mat4::IDENTITY; joints.len()],
+                    None => {
+                        budget.charge_array::<Mat4>(joints.len(), || {
+                            format!("skin {} ({} joints)", skin.index(), joints.len())
+                        })?;
+                        vec![Mat4::IDENTITY; joints.len()]
+                    }
                 };
                 if inverse_bind_matrices.len() < joints.len() {
                     return Err(LoadError::Invalid(format!(
@@ -361,10 +180,14 @@ impl Avatar {
         for (i, node) in nodes.iter().enumerate() {
             if let (Some(mesh), Some(skin)) = (node.mesh, node.skin) {
                 let joint_count = skins[skin].joints.len();
+                // Each skinned mesh node has its own joint matrices, every frame, on the GPU.
+                budget.charge_array::<Mat4>(joint_count, || {
+                    format!("the joint matrices of node {i} ({joint_count} joints)")
+                })?;
                 let too_far = meshes[mesh]
                     .primitives
                     .iter()
-                    .flat_map(|p| p.joints.iter().zip(&p.weights))
+                    .flat_map(|p| p.joints.iter().zip(p.weights.iter()))
                     .any(|(j, w)| (0..4).any(|k| w[k] > 0.0 && j[k] as usize >= joint_count));
                 if too_far {
                     return Err(LoadError::Invalid(format!(
@@ -383,6 +206,7 @@ impl Avatar {
         Ok(Avatar {
             format,
             nodes,
+            node_order,
             roots,
             meshes,
             skins,
@@ -393,44 +217,94 @@ impl Avatar {
             expressions,
         })
     }
-
-    /// A node by exact name.
-    pub fn node_by_name(&self, name: &str) -> Option<usize> {
-        self.nodes.iter().position(|n| n.name == name)
-    }
-
-    /// Number of vertices over all primitives.
-    pub fn vertex_count(&self) -> usize {
-        self.meshes
-            .iter()
-            .flat_map(|m| &m.primitives)
-            .map(|p| p.positions.len())
-            .sum()
-    }
-
-    /// The nodes that draw a mesh, in scene order (only those under the scene's roots).
-    pub fn mesh_nodes(&self) -> Vec<usize> {
-        let mut out = Vec::new();
-        let mut stack: Vec<usize> = self.roots.iter().rev().copied().collect();
-        while let Some(n) = stack.pop() {
-            if self.nodes[n].mesh.is_some() {
-                out.push(n);
-            }
-            stack.extend(self.nodes[n].children.iter().rev());
-        }
-        out
-    }
 }
 
-fn check_acyclic(nodes: &[Node]) -> Result<(), LoadError> {
-    for start in 0..nodes.len() {
-        let mut steps = 0;
-        let mut at = start;
-        while let Some(p) = nodes[at].parent {
-            at = p;
-            steps += 1;
-            if steps > nodes.len() {
-                return Err(LoadError::Invalid("the node hierarchy has a cycle".into()));
+/// The nodes with their parents, and every node once with parents before children — in time
+/// linear in the number of nodes, since a file may hold a chain of 100 000 of them.
+fn hierarchy(gltf: &gltf::Gltf, budget: &mut Budget) -> Result<(Vec<Node>, Vec<usize>), LoadError> {
+    let count = gltf.nodes().len();
+    budget.charge_array::<Node>(count, || format!("{count} nodes"))?;
+    let mut nodes: Vec<Node> = gltf
+        .nodes()
+        .map(|node| {
+            let (t, r, s) = node.transform().decomposed();
+            Node {
+                name: node
+                    .name()
+                    .map(str::to_string)
+                    .unwrap_or_else(|| format!("node{}", node.index())),
+                parent: None,
+                children: node.children().map(|c| c.index()).collect(),
+                translation: Vec3::from(t),
+                rotation: Quat::from_array(r).normalize(),
+                scale: Vec3::from(s),
+                mesh: node.mesh().map(|m| m.index()),
+                skin: node.skin().map(|s| s.index()),
+            }
+        })
+        .collect();
+    for i in 0..nodes.len() {
+        for k in 0..nodes[i].children.len() {
+            let c = nodes[i].children[k];
+            if nodes[c].parent.is_some() || c == i {
+                return Err(LoadError::Invalid(format!(
+                    "node {c} has two parents or is its own child"
+                )));
+            }
+            nodes[c].parent = Some(i);
+        }
+    }
+    // With one parent per node, a cycle is a set of nodes no root reaches.
+    let mut order = Vec::with_capacity(nodes.len());
+    let mut stack: Vec<usize> = (0..nodes.len())
+        .rev()
+        .filter(|&i| nodes[i].parent.is_none())
+        .collect();
+    while let Some(n) = stack.pop() {
+        order.push(n);
+        stack.extend(nodes[n].children.iter().rev());
+    }
+    if order.len() < nodes.len() {
+        return Err(LoadError::Invalid("the node hierarchy has a cycle".into()));
+    }
+    Ok((nodes, order))
+}
+
+/// A scene's root nodes, each once; the specification requires them to be roots.
+fn scene_roots(scene: &gltf::Scene, nodes: &[Node]) -> Result<Vec<usize>, LoadError> {
+    let mut seen = vec![false; nodes.len()];
+    let mut roots = Vec::new();
+    for n in scene.nodes().map(|n| n.index()) {
+        if nodes[n].parent.is_some() {
+            return Err(LoadError::Invalid(format!(
+                "scene {} lists node {n}, which is another node's child",
+                scene.index()
+            )));
+        }
+        if !std::mem::replace(&mut seen[n], true) {
+            roots.push(n);
+        }
+    }
+    Ok(roots)
+}
+
+/// gltf-json 1.4's validation indexes the accessors with a primitive's POSITION before checking
+/// the index (and panics on a bad one), so that one is checked first.
+fn check_position_accessors(json: &Value) -> Result<(), LoadError> {
+    let accessors = json["accessors"].as_array().map_or(0, Vec::len) as u64;
+    for (m, mesh) in json["meshes"].as_array().into_iter().flatten().enumerate() {
+        for (p, primitive) in mesh["primitives"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .enumerate()
+        {
+            if let Some(index) = primitive["attributes"]["POSITION"].as_u64()
+                && index >= accessors
+            {
+                return Err(LoadError::Invalid(format!(
+                    "mesh {m} primitive {p}: POSITION names accessor {index}, the file has {accessors}"
+                )));
             }
         }
     }
@@ -449,217 +323,18 @@ fn validate(gltf: &gltf::Gltf) -> Result<(), LoadError> {
             errors.push(format!("{path}: {error}"));
         }
     });
-    if errors.is_empty() {
-        Ok(())
-    } else {
-        Err(LoadError::Invalid(format!(
-            "the file is not valid glTF: {}",
-            errors.join("; ")
-        )))
+    // A hostile file can break thousands of rules: the first few say what is wrong.
+    const SHOWN: usize = 3;
+    match errors.len() {
+        0 => Ok(()),
+        n => Err(LoadError::Invalid(format!(
+            "the file is not valid glTF: {}{}",
+            errors[..n.min(SHOWN)].join("; "),
+            if n > SHOWN {
+                format!(" (and {} more)", n - SHOWN)
+            } else {
+                String::new()
+            }
+        ))),
     }
-}
-
-fn decode_image(
-    gltf: &gltf::Gltf,
-    index: usize,
-    buffers: &[Vec<u8>],
-    resources: &HashMap<String, Vec<u8>>,
-) -> Result<Image, LoadError> {
-    let image = gltf
-        .images()
-        .nth(index)
-        .ok_or_else(|| LoadError::Invalid(format!("image {index} does not exist")))?;
-    let what = format!("image {index}");
-    let bytes = match image.source() {
-        gltf::image::Source::View { view, .. } => {
-            let buffer = &buffers[view.buffer().index()];
-            buffer
-                .get(view.offset()..view.offset() + view.length())
-                .ok_or_else(|| LoadError::Invalid(format!("{what}: view outside its buffer")))?
-                .to_vec()
-        }
-        gltf::image::Source::Uri { uri, .. } => resolve_uri(uri, resources, &what)?,
-    };
-    let decoded = image::load_from_memory(&bytes)
-        .map_err(|e| LoadError::Image(format!("{what}: {e}")))?
-        .to_rgba8();
-    Ok(Image {
-        width: decoded.width(),
-        height: decoded.height(),
-        rgba: decoded.into_raw(),
-    })
-}
-
-/// KHR_texture_transform's matrix: translation · rotation · scale, as its specification's GLSL.
-fn uv_transform(t: &gltf::texture::TextureTransform) -> Mat3 {
-    let (sin, cos) = t.rotation().sin_cos();
-    Mat3::from_translation(Vec2::from(t.offset()))
-        * Mat3::from_cols(Vec3::new(cos, sin, 0.0), Vec3::new(-sin, cos, 0.0), Vec3::Z)
-        * Mat3::from_scale(Vec2::from(t.scale()))
-}
-
-fn load_mesh(
-    mesh: &gltf::Mesh,
-    json: &Value,
-    buffers: &[Vec<u8>],
-    materials: &[Material],
-) -> Result<Mesh, LoadError> {
-    let mut primitives = Vec::new();
-    let mut target_count = 0;
-    for primitive in mesh.primitives() {
-        if primitive.mode() != Mode::Triangles {
-            continue; // points and lines are not part of an avatar's skin
-        }
-        let what = |a: &str| format!("mesh {} ({}): {a}", mesh.index(), mesh.name().unwrap_or(""));
-        let positions: Vec<Vec3> = read_f32::<3>(
-            &primitive
-                .get(&gltf::Semantic::Positions)
-                .ok_or_else(|| LoadError::Invalid(what("a primitive has no POSITION")))?,
-            buffers,
-        )?
-        .into_iter()
-        .map(Vec3::from)
-        .collect();
-        let n = positions.len();
-        let attribute = |semantic: gltf::Semantic| primitive.get(&semantic);
-        let indices = match primitive.indices() {
-            Some(a) => read_u32(&a, buffers)?,
-            None => (0..n as u32).collect(),
-        };
-        if indices.iter().any(|&i| i as usize >= n) {
-            return Err(LoadError::Invalid(what("an index is out of range")));
-        }
-        let indices: Vec<u32> = indices[..indices.len() / 3 * 3].to_vec();
-        let normals = match attribute(gltf::Semantic::Normals) {
-            Some(a) => read_f32::<3>(&a, buffers)?
-                .into_iter()
-                .map(|v| Vec3::from(v).normalize_or_zero())
-                .collect(),
-            None => smooth_normals(&positions, &indices),
-        };
-        // The set the material's texture reads (TEXCOORD_0 unless it says otherwise).
-        let uv_set = primitive
-            .material()
-            .index()
-            .and_then(|m| materials.get(m))
-            .map_or(0, |m| m.base_color_uv_set);
-        let uvs = attribute(gltf::Semantic::TexCoords(uv_set))
-            .map(|a| read_f32::<2>(&a, buffers))
-            .transpose()?;
-        let (joints, weights) = match (
-            attribute(gltf::Semantic::Joints(0)),
-            attribute(gltf::Semantic::Weights(0)),
-        ) {
-            (Some(j), Some(w)) => {
-                let joints: Vec<[u16; 4]> = read_u32(&j, buffers)?
-                    .chunks_exact(4)
-                    .map(|c| [c[0] as u16, c[1] as u16, c[2] as u16, c[3] as u16])
-                    .collect();
-                let weights: Vec<[f32; 4]> = read_f32::<4>(&w, buffers)?
-                    .into_iter()
-                    .map(|w| {
-                        let sum: f32 = w.iter().sum();
-                        if sum > 0.0 {
-                            w.map(|x| x / sum)
-                        } else {
-                            [1.0, 0.0, 0.0, 0.0]
-                        }
-                    })
-                    .collect();
-                (joints, weights)
-            }
-            _ => (Vec::new(), Vec::new()),
-        };
-        for (name, len) in [
-            ("NORMAL", normals.len()),
-            ("TEXCOORD", uvs.as_ref().map_or(n, Vec::len)),
-            ("JOINTS_0", if joints.is_empty() { n } else { joints.len() }),
-            (
-                "WEIGHTS_0",
-                if weights.is_empty() { n } else { weights.len() },
-            ),
-        ] {
-            if len != n {
-                return Err(LoadError::Invalid(what(&format!(
-                    "{name} has {len} elements, POSITION has {n}"
-                ))));
-            }
-        }
-        let mut targets = Vec::new();
-        for target in primitive.morph_targets() {
-            let dpos = target
-                .positions()
-                .map(|a| read_f32::<3>(&a, buffers))
-                .transpose()?;
-            let dnor = target
-                .normals()
-                .map(|a| read_f32::<3>(&a, buffers))
-                .transpose()?;
-            for (attribute, len) in [
-                ("POSITION", dpos.as_ref().map(Vec::len)),
-                ("NORMAL", dnor.as_ref().map(Vec::len)),
-            ] {
-                if let Some(len) = len.filter(|&len| len != n) {
-                    return Err(LoadError::Invalid(what(&format!(
-                        "morph target {} {attribute} has {len} elements, POSITION has {n}",
-                        targets.len()
-                    ))));
-                }
-            }
-            let mut sparse = MorphTarget::default();
-            for v in 0..n {
-                let p = dpos.as_ref().map_or(Vec3::ZERO, |d| Vec3::from(d[v]));
-                let q = dnor.as_ref().map_or(Vec3::ZERO, |d| Vec3::from(d[v]));
-                if p != Vec3::ZERO || q != Vec3::ZERO {
-                    sparse.vertices.push(v as u32);
-                    sparse.positions.push(p);
-                    sparse.normals.push(q);
-                }
-            }
-            targets.push(sparse);
-        }
-        target_count = target_count.max(targets.len());
-        primitives.push(Primitive {
-            positions,
-            normals,
-            uvs,
-            joints,
-            weights,
-            indices,
-            material: primitive.material().index(),
-            targets,
-        });
-    }
-    let names_json = &json["meshes"][mesh.index()]["extras"]["targetNames"];
-    let target_names = (0..target_count)
-        .map(|i| {
-            names_json[i]
-                .as_str()
-                .map(str::to_string)
-                .unwrap_or_else(|| format!("target{i}"))
-        })
-        .collect();
-    let mut default_weights = mesh.weights().map(<[f32]>::to_vec).unwrap_or_default();
-    default_weights.resize(target_count, 0.0);
-    Ok(Mesh {
-        name: mesh
-            .name()
-            .map(str::to_string)
-            .unwrap_or_else(|| format!("mesh{}", mesh.index())),
-        primitives,
-        target_names,
-        default_weights,
-    })
-}
-
-fn smooth_normals(positions: &[Vec3], indices: &[u32]) -> Vec<Vec3> {
-    let mut normals = vec![Vec3::ZERO; positions.len()];
-    for t in indices.chunks_exact(3) {
-        let [a, b, c] = [t[0], t[1], t[2]].map(|i| i as usize);
-        let n = (positions[b] - positions[a]).cross(positions[c] - positions[a]);
-        for i in [a, b, c] {
-            normals[i] += n;
-        }
-    }
-    normals.iter().map(|n| n.normalize_or(Vec3::Y)).collect()
 }

@@ -5,7 +5,7 @@ use glam::{EulerRot, Quat, Vec3};
 
 use crate::config::{Config, ConfigError, Curve, KamenConfig, ThesisConfig};
 use crate::face::{Face, LegacyField, Param};
-use crate::load::{Avatar, Format};
+use crate::model::{Avatar, Format};
 use crate::skeleton::{Pose, world_matrices};
 use kamen_protocol::{ARKIT_BLENDSHAPES, Legacy};
 
@@ -275,16 +275,21 @@ pub fn find_bone(avatar: &Avatar, role: Role) -> Option<usize> {
     {
         return Some(n);
     }
-    let is_joint = |n: usize| avatar.skins.iter().any(|s| s.joints.contains(&n));
     let names = role.names();
     let matches: Vec<usize> = (0..avatar.nodes.len())
         .filter(|&n| names.contains(&normalize_bone_name(&avatar.nodes[n].name).as_str()))
         .collect();
-    matches
-        .iter()
-        .copied()
-        .find(|&n| is_joint(n))
-        .or(matches.first().copied())
+    if matches.len() > 1 {
+        // Several candidates: prefer a skin joint (one pass over the joints, however many).
+        let mut is_joint = vec![false; avatar.nodes.len()];
+        for &j in avatar.skins.iter().flat_map(|s| &s.joints) {
+            is_joint[j] = true;
+        }
+        if let Some(&n) = matches.iter().find(|&&n| is_joint[n]) {
+            return Some(n);
+        }
+    }
+    matches.first().copied()
 }
 
 /// What kamen's own parameters give for an ARKit shape when a frame has no `shapes` entry.

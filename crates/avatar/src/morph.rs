@@ -4,7 +4,7 @@
 
 use glam::Vec3;
 
-use crate::load::Primitive;
+use crate::model::Primitive;
 
 /// Blended positions and normals of one primitive.
 #[derive(Debug, Clone)]
@@ -19,8 +19,8 @@ pub struct Morpher {
 impl Morpher {
     pub fn new(primitive: &Primitive) -> Morpher {
         Morpher {
-            positions: primitive.positions.clone(),
-            normals: primitive.normals.clone(),
+            positions: primitive.positions.to_vec(),
+            normals: primitive.normals.to_vec(),
             touched: Vec::new(),
             is_touched: vec![false; primitive.positions.len()],
             weights: vec![0.0; primitive.targets.len()],

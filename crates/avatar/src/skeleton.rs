@@ -2,7 +2,7 @@
 
 use glam::{Mat4, Quat, Vec3};
 
-use crate::load::Avatar;
+use crate::model::Avatar;
 
 /// What the mapping writes each frame: local rotations of every node and morph weights of
 /// every mesh.
@@ -26,25 +26,11 @@ impl Pose {
     }
 }
 
-/// Parents before children, every node once.
-pub fn node_order(avatar: &Avatar) -> Vec<usize> {
-    let mut order = Vec::with_capacity(avatar.nodes.len());
-    let mut stack: Vec<usize> = (0..avatar.nodes.len())
-        .rev()
-        .filter(|&i| avatar.nodes[i].parent.is_none())
-        .collect();
-    while let Some(n) = stack.pop() {
-        order.push(n);
-        stack.extend(avatar.nodes[n].children.iter().rev());
-    }
-    order
-}
-
 /// World matrix of every node: `placement · facing · parent chain · local`.
 pub fn world_matrices(avatar: &Avatar, rotations: &[Quat], placement: Mat4) -> Vec<Mat4> {
     let top = placement * Mat4::from_quat(avatar.facing);
     let mut world = vec![Mat4::IDENTITY; avatar.nodes.len()];
-    for n in node_order(avatar) {
+    for &n in &avatar.node_order {
         let node = &avatar.nodes[n];
         let parent = node.parent.map_or(top, |p| world[p]);
         world[n] = parent * node.local_matrix(rotations[n]);
@@ -90,7 +76,7 @@ pub fn skin_positions(
     let joints = joint_matrices(avatar, mesh_node, world);
     positions
         .iter()
-        .zip(prim.joints.iter().zip(&prim.weights))
+        .zip(prim.joints.iter().zip(prim.weights.iter()))
         .map(|(p, (j, w))| {
             let mut skin = Mat4::ZERO;
             for k in 0..4 {
@@ -144,18 +130,14 @@ pub fn head_bounds(
 ) -> Option<(Bounds, Bounds)> {
     let pose = Pose::rest(avatar);
     let world = world_matrices(avatar, &pose.rotations, placement);
-    let under_head = |mut n: usize| -> bool {
-        let Some(h) = head else { return false };
-        loop {
-            if n == h {
-                return true;
-            }
-            match avatar.nodes[n].parent {
-                Some(p) => n = p,
-                None => return false,
-            }
+    // One pass, parents first: whether each node is the head bone or below it.
+    let mut below_head = vec![false; avatar.nodes.len()];
+    if let Some(h) = head {
+        for &n in &avatar.node_order {
+            below_head[n] = n == h || avatar.nodes[n].parent.is_some_and(|p| below_head[p]);
         }
-    };
+    }
+    let under_head = |n: usize| below_head[n];
     let mut all = Vec::new();
     let mut head_points = Vec::new();
     for n in avatar.mesh_nodes() {

@@ -6,13 +6,13 @@ use std::collections::BTreeMap;
 use serde_json::Value;
 
 use crate::LoadError;
-use crate::load::{Format, Mesh, Node};
+use crate::model::{Format, Mesh, Node};
 
 /// VRM humanoid bone name (`head`, `neck`, `jaw`, `leftEye`, …) → node index.
 pub type Humanoid = BTreeMap<String, usize>;
 
 /// A VRM expression: a named set of morph target weights.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Expression {
     /// VRM 1.0 preset name (`aa`, `blink`, `blinkLeft`, `happy`, …) or the custom name.
     pub name: String,

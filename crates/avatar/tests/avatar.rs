@@ -126,7 +126,7 @@ fn tiny_gltf_sparse_morph_is_read_and_mapped_by_name() {
     assert_eq!(morpher.positions[0], prim.positions[0]);
     assert!(!morpher.update(prim, &[0.5]), "same weights: nothing to do");
     assert!(morpher.update(prim, &[0.0]));
-    assert_eq!(morpher.positions, prim.positions, "back to rest");
+    assert_eq!(morpher.positions[..], prim.positions[..], "back to rest");
 }
 
 #[test]
@@ -270,7 +270,7 @@ fn valid_plain_avatars_load_with_65_mapped_morphs() {
         let changed = morpher
             .positions
             .iter()
-            .zip(&prim.positions)
+            .zip(prim.positions.iter())
             .filter(|(a, b)| a != b)
             .count();
         assert!(changed >= moved / 2, "{changed}");
@@ -500,7 +500,7 @@ fn texture_transform_and_uv_set_of_the_base_colour_texture() {
     );
     // The primitive reads TEXCOORD_1.
     let uvs = avatar.meshes[0].primitives[0].uvs.as_ref().unwrap();
-    assert_eq!(uvs, &vec![[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]]);
+    assert_eq!(uvs[..], [[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]]);
 }
 
 #[test]
@@ -536,7 +536,10 @@ fn broken_files_are_errors_not_panics() {
     // An unweighted joint slot may name a joint the skin does not have: it loads, and the
     // head framing ignores it.
     let mut avatar = edited(&|_| {}).unwrap();
-    avatar.meshes[0].primitives[0].joints[0][3] = 200;
+    let prim = &mut avatar.meshes[0].primitives[0];
+    let mut joints = prim.joints.to_vec();
+    joints[0][3] = 200;
+    prim.joints = joints.into();
     let head = avatar.node_by_name("Head");
     let placement = Mat4::IDENTITY;
     assert!(kamen_avatar::head_bounds(&avatar, head, placement).is_some());
