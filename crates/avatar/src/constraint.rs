@@ -6,9 +6,9 @@ use glam::{Mat4, Quat, Vec3};
 use serde_json::Value;
 
 use crate::LoadError;
-use crate::load::{Avatar, Node};
+use crate::model::{Avatar, Node};
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Kind {
     /// Takes the source's rotation (relative to its rest) about one local axis only.
     Roll { axis: Vec3 },
@@ -18,7 +18,7 @@ pub enum Kind {
     Rotation,
 }
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Constraint {
     pub destination: usize,
     pub source: usize,
@@ -143,9 +143,11 @@ pub fn apply(avatar: &Avatar, rotations: &mut [Quat]) {
             }
             Kind::Aim { axis } => {
                 let world = crate::skeleton::world_matrices(avatar, rotations, Mat4::IDENTITY);
-                let parent = avatar.nodes[c.destination].parent.map_or(avatar.facing, |p| {
-                    world[p].to_scale_rotation_translation().1.normalize()
-                });
+                let parent = avatar.nodes[c.destination]
+                    .parent
+                    .map_or(avatar.facing, |p| {
+                        world[p].to_scale_rotation_translation().1.normalize()
+                    });
                 let from = parent * (rest * axis);
                 let to = (world[c.source].w_axis - world[c.destination].w_axis)
                     .truncate()

@@ -3,7 +3,7 @@
 //! expressions, then every bind — morph target weights, material colours and texture
 //! transforms.
 
-use crate::load::Avatar;
+use crate::model::Avatar;
 use crate::vrm::{
     BLINK_EXPRESSIONS, ColorProperty, LOOK_AT_EXPRESSIONS, MOUTH_EXPRESSIONS, Override,
 };

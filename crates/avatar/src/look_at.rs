@@ -5,14 +5,14 @@
 use glam::{EulerRot, Mat4, Quat, Vec3};
 use serde_json::Value;
 
-use crate::load::{Avatar, Format};
+use crate::model::{Avatar, Format};
 
 /// Degrees of gaze yaw (to the avatar's left) and pitch (down) at kamen's gaze of ±1.
 pub const GAZE_YAW_DEGREES: f32 = 30.0;
 pub const GAZE_PITCH_DEGREES: f32 = 20.0;
 
 /// `output = outputScale × clamp(input / inputMaxValue, 0, 1)` of an angle's magnitude.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RangeMap {
     pub input_max: f32,
     pub output_scale: f32,
@@ -24,7 +24,7 @@ impl RangeMap {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum LookAtKind {
     /// The `leftEye` / `rightEye` humanoid bones turn (range maps output degrees).
     Bone,
@@ -32,7 +32,7 @@ pub enum LookAtKind {
     Expression,
 }
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LookAt {
     pub kind: LookAtKind,
     /// Where the eyes look from, in the head bone's space.
@@ -60,7 +60,11 @@ impl LookAt {
                 Some("expression") => LookAtKind::Expression,
                 _ => LookAtKind::Bone,
             };
-            let default_scale = if kind == LookAtKind::Expression { 1.0 } else { 10.0 };
+            let default_scale = if kind == LookAtKind::Expression {
+                1.0
+            } else {
+                10.0
+            };
             let map = |v: &Value| RangeMap {
                 input_max: number(&v["inputMaxValue"])
                     .unwrap_or(90.0)
@@ -70,7 +74,9 @@ impl LookAt {
             let offset = l["offsetFromHeadBone"]
                 .as_array()
                 .filter(|a| a.len() == 3)
-                .map(|a| Vec3::from_array(std::array::from_fn(|i| a[i].as_f64().unwrap_or(0.0) as f32)))
+                .map(|a| {
+                    Vec3::from_array(std::array::from_fn(|i| a[i].as_f64().unwrap_or(0.0) as f32))
+                })
                 .unwrap_or(Vec3::new(0.0, 0.06, 0.0));
             return Some(LookAt {
                 kind,
@@ -86,7 +92,11 @@ impl LookAt {
             Some("BlendShape") => LookAtKind::Expression,
             _ => LookAtKind::Bone,
         };
-        let default_scale = if kind == LookAtKind::Expression { 1.0 } else { 10.0 };
+        let default_scale = if kind == LookAtKind::Expression {
+            1.0
+        } else {
+            10.0
+        };
         // VRM 0.x degree maps: xRange in, yRange out (the curve is ignored, as in three-vrm).
         let map = |v: &Value| RangeMap {
             input_max: number(&v["xRange"]).unwrap_or(90.0).max(INPUT_MAX_MINIMUM),
@@ -115,7 +125,12 @@ impl LookAt {
     /// and the right eye inwards (inner map); pitch down uses the down map, up the up map. The
     /// angles are the eyes' Euler angles (YXZ) in the humanoid's normalized space (the avatar
     /// facing +Z), carried into each eye's own frame through its parent's rest orientation.
-    pub fn eye_rotations(&self, avatar: &Avatar, yaw: f32, pitch: f32) -> [Option<(usize, Quat)>; 2] {
+    pub fn eye_rotations(
+        &self,
+        avatar: &Avatar,
+        yaw: f32,
+        pitch: f32,
+    ) -> [Option<(usize, Quat)>; 2] {
         let vertical = if pitch > 0.0 {
             self.vertical_down.map(pitch)
         } else {

@@ -6,11 +6,11 @@ use glam::{Mat3, Vec2};
 use serde_json::Value;
 
 use crate::LoadError;
-use crate::load::{AlphaMode, Material};
+use crate::model::{AlphaMode, Material};
 
 /// A texture a material samples: the decoded image, its `KHR_texture_transform` (glTF UV
 /// convention) and UV set.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TextureRef {
     /// Index into [`crate::Avatar::images`].
     pub image: usize,
@@ -18,7 +18,7 @@ pub struct TextureRef {
     pub uv_set: u32,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum OutlineWidthMode {
     #[default]
     None,
@@ -29,7 +29,7 @@ pub enum OutlineWidthMode {
 }
 
 /// Every MToon parameter (VRM 1.0's names and defaults; colours linear).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MToon {
     pub shade_color: [f32; 3],
     pub shade_texture: Option<TextureRef>,
@@ -260,11 +260,19 @@ impl RenderQueues {
             return 0;
         };
         if z_write {
-            let i = self.transparent_z_write.iter().position(|&q| q == queue).unwrap_or(0);
+            let i = self
+                .transparent_z_write
+                .iter()
+                .position(|&q| q == queue)
+                .unwrap_or(0);
             i.min(9) as i32
         } else {
             let n = self.transparent.len() as i32;
-            let i = self.transparent.iter().position(|&q| q == queue).unwrap_or(0) as i32;
+            let i = self
+                .transparent
+                .iter()
+                .position(|&q| q == queue)
+                .unwrap_or(0) as i32;
             (i - n + 1).clamp(-9, 0)
         }
     }
@@ -290,17 +298,24 @@ fn vrm0_material(
             .map(|a| std::array::from_fn(|i| a[i].as_f64().unwrap_or(0.0) as f32))
             .unwrap_or(default)
     };
-    let linear = |c: [f32; 4]| [gamma_to_linear(c[0]), gamma_to_linear(c[1]), gamma_to_linear(c[2])];
+    let linear = |c: [f32; 4]| {
+        [
+            gamma_to_linear(c[0]),
+            gamma_to_linear(c[1]),
+            gamma_to_linear(c[2]),
+        ]
+    };
     // Every texture takes the main texture's scale and offset (Unity's `_MainTex_ST`).
     let st = vector("_MainTex", [0.0, 0.0, 1.0, 1.0]);
-    let (offset, scale) = (Vec2::new(st[0], 1.0 - st[3] - st[1]), Vec2::new(st[2], st[3]));
+    let (offset, scale) = (
+        Vec2::new(st[0], 1.0 - st[3] - st[1]),
+        Vec2::new(st[2], st[3]),
+    );
     let transform = Mat3::from_translation(offset) * Mat3::from_scale(scale);
     let mut texture = |key: &str| -> Result<Option<TextureRef>, LoadError> {
         match textures[key].as_u64() {
-            Some(index) => Ok(optional(&serde_json::json!({ "index": index }))?.map(|t| TextureRef {
-                transform,
-                ..t
-            })),
+            Some(index) => Ok(optional(&serde_json::json!({ "index": index }))?
+                .map(|t| TextureRef { transform, ..t })),
             None => Ok(None),
         }
     };
@@ -371,8 +386,16 @@ fn vrm0_material(
         // VRM 0.x has no shading shift texture.
         shading_shift_texture: None,
         shading_shift_texture_scale: 1.0,
-        gi_equalization: if gi != 0.0 { 1.0 - gi } else { MToon::default().gi_equalization },
-        matcap_color: if matcap.is_some() { [1.0; 3] } else { MToon::default().matcap_color },
+        gi_equalization: if gi != 0.0 {
+            1.0 - gi
+        } else {
+            MToon::default().gi_equalization
+        },
+        matcap_color: if matcap.is_some() {
+            [1.0; 3]
+        } else {
+            MToon::default().matcap_color
+        },
         matcap_texture: matcap.map(|t| TextureRef {
             transform: Mat3::IDENTITY,
             ..t

@@ -14,7 +14,7 @@ use glam::{Mat4, Quat, Vec3};
 use serde_json::Value;
 
 use crate::LoadError;
-use crate::load::{Avatar, Node};
+use crate::model::{Avatar, Node};
 
 /// The fixed simulation step (seconds).
 pub const STEP: f32 = 1.0 / 60.0;
@@ -25,7 +25,7 @@ const MAX_STEPS_PER_ADVANCE: u32 = 10;
 const VRM0_TAIL_LENGTH: f32 = 0.07;
 
 /// A collider's shape, in its node's local coordinates.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Shape {
     /// `inside`: the joint is kept inside the sphere instead of out of it.
     Sphere {
@@ -43,14 +43,14 @@ pub enum Shape {
     Plane { offset: Vec3, normal: Vec3 },
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Collider {
     pub node: usize,
     pub shape: Shape,
 }
 
 /// How one joint moves.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Settings {
     pub stiffness: f32,
     pub gravity_power: f32,
@@ -74,7 +74,7 @@ impl Default for Settings {
 
 /// A node turned by the simulation towards where its tail (its child, or VRM 0.x's virtual
 /// tail) swings.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Joint {
     pub node: usize,
     /// The tail node; `None` for VRM 0.x's last node, whose tail is [`VRM0_TAIL_LENGTH`]
@@ -89,7 +89,7 @@ pub struct Joint {
 
 /// An avatar's spring bones: joints in update order (every joint after the joints it depends
 /// on) and their colliders.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SpringBones {
     pub joints: Vec<Joint>,
     pub colliders: Vec<Collider>,

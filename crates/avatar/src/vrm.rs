@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use serde_json::Value;
 
 use crate::LoadError;
-use crate::load::{Format, Material, Mesh, Node};
+use crate::model::{Format, Material, Mesh, Node};
 
 /// VRM humanoid bone name (`head`, `neck`, `jaw`, `leftEye`, …) → node index.
 pub type Humanoid = BTreeMap<String, usize>;
@@ -41,7 +41,7 @@ pub const LOOK_AT_EXPRESSIONS: [&str; 4] = ["lookLeft", "lookRight", "lookUp", "
 pub const MOUTH_EXPRESSIONS: [&str; 5] = ["aa", "ee", "ih", "oh", "ou"];
 
 /// How an expression, while it shows, holds back the blink, lookAt or mouth expressions.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum Override {
     #[default]
     None,
@@ -62,7 +62,7 @@ impl Override {
 }
 
 /// The material property a colour bind moves (`materialColorBinds[].type`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum ColorProperty {
     /// The base (lit) colour; its alpha is the material's opacity.
     Color,
@@ -88,7 +88,7 @@ impl ColorProperty {
 }
 
 /// A material colour an expression moves towards `target` (linear RGBA) by its weight.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ColorBind {
     pub material: usize,
     pub property: ColorProperty,
@@ -97,7 +97,7 @@ pub struct ColorBind {
 
 /// A material's texture coordinates an expression moves towards `offset` and `scale` (the
 /// texture transform's, in glTF's UV convention) by its weight.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TextureTransformBind {
     pub material: usize,
     pub offset: [f32; 2],
@@ -105,7 +105,7 @@ pub struct TextureTransformBind {
 }
 
 /// A VRM expression.
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Expression {
     /// VRM 1.0 preset name (`aa`, `blink`, `blinkLeft`, `happy`, …) or the custom name.
     pub name: String,
@@ -248,7 +248,11 @@ pub(crate) fn parse(
                         target,
                     });
                 }
-                for bind in entry["textureTransformBinds"].as_array().into_iter().flatten() {
+                for bind in entry["textureTransformBinds"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                {
                     let Some(material) = index(&bind["material"]) else {
                         continue;
                     };
