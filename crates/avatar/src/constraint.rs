@@ -7,6 +7,11 @@ use serde_json::Value;
 
 use crate::LoadError;
 use crate::model::{Avatar, Node};
+use crate::order;
+
+/// Most constraints a file may have (real avatars have a handful; each aim constraint costs a
+/// pass over the nodes every frame).
+const MAX_CONSTRAINTS: usize = 256;
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Kind {
@@ -32,7 +37,11 @@ fn broken(node: usize, what: &str) -> LoadError {
 }
 
 /// The constraints of a file's nodes, in evaluation order.
-pub(crate) fn parse(json: &Value, nodes: &[Node]) -> Result<Vec<Constraint>, LoadError> {
+pub(crate) fn parse(
+    json: &Value,
+    nodes: &[Node],
+    node_order: &[usize],
+) -> Result<Vec<Constraint>, LoadError> {
     let mut constraints = Vec::new();
     for (n, node) in json["nodes"].as_array().into_iter().flatten().enumerate() {
         let Some(ext) = node["extensions"].get("VRMC_node_constraint") else {
@@ -75,54 +84,53 @@ pub(crate) fn parse(json: &Value, nodes: &[Node]) -> Result<Vec<Constraint>, Loa
             weight: def["weight"].as_f64().unwrap_or(1.0) as f32,
         });
     }
-    order(&mut constraints, nodes)?;
+    if constraints.len() > MAX_CONSTRAINTS {
+        return Err(LoadError::Invalid(format!(
+            "{} node constraints: kamen evaluates at most {MAX_CONSTRAINTS}",
+            constraints.len()
+        )));
+    }
+    order(&mut constraints, nodes, node_order)?;
     Ok(constraints)
 }
 
 /// Sorts constraints so that a constraint on a node comes before those reading that node or a
-/// descendant of it (its source, or an aim constraint's destination parent).
-fn order(constraints: &mut Vec<Constraint>, nodes: &[Node]) -> Result<(), LoadError> {
-    fn visit(
-        i: usize,
-        constraints: &[Constraint],
-        nodes: &[Node],
-        state: &mut [u8],
-        order: &mut Vec<usize>,
-    ) -> Result<(), LoadError> {
-        match state[i] {
-            2 => return Ok(()),
-            1 => {
-                return Err(LoadError::Invalid(
-                    "VRMC_node_constraint: the constraints depend on each other in a circle".into(),
-                ));
-            }
-            _ => {}
-        }
-        state[i] = 1;
-        let c = &constraints[i];
-        let mut dependencies = vec![c.source];
-        if matches!(c.kind, Kind::Aim { .. }) {
-            dependencies.extend(nodes[c.destination].parent);
-        }
-        for dependency in dependencies {
-            let mut at = Some(dependency);
-            while let Some(n) = at {
-                for (k, other) in constraints.iter().enumerate() {
-                    if other.destination == n {
-                        visit(k, constraints, nodes, state, order)?;
-                    }
-                }
-                at = nodes[n].parent;
-            }
-        }
-        state[i] = 2;
-        order.push(i);
-        Ok(())
+/// node under it (its source, or an aim constraint's destination parent).
+fn order(
+    constraints: &mut Vec<Constraint>,
+    nodes: &[Node],
+    node_order: &[usize],
+) -> Result<(), LoadError> {
+    let mut at_node: Vec<Vec<usize>> = vec![Vec::new(); nodes.len()];
+    for (i, c) in constraints.iter().enumerate() {
+        at_node[c.destination].push(i);
     }
-    let mut state = vec![0; constraints.len()];
-    let mut sorted = Vec::with_capacity(constraints.len());
-    for i in 0..constraints.len() {
-        visit(i, constraints, nodes, &mut state, &mut sorted)?;
+    let marked: Vec<bool> = at_node.iter().map(|c| !c.is_empty()).collect();
+    let nearest = order::nearest_marked(nodes, node_order, &marked);
+    let (sorted, cycle) = order::dependency_order(constraints.len(), |i| {
+        let c = &constraints[i];
+        let parent = match c.kind {
+            Kind::Aim { .. } => nodes[c.destination].parent,
+            _ => None,
+        };
+        // Above the source (or the aim's parent), every constraint on the way up.
+        let mut deps = Vec::new();
+        for start in std::iter::once(Some(c.source)).chain([parent]).flatten() {
+            let mut at = nearest[start];
+            while let Some(n) = at {
+                deps.extend(at_node[n].iter().copied().filter(|&k| k != i));
+                at = nodes[n].parent.and_then(|p| nearest[p]);
+                if deps.len() > constraints.len() {
+                    break;
+                }
+            }
+        }
+        deps
+    });
+    if cycle.is_some() {
+        return Err(LoadError::Invalid(
+            "VRMC_node_constraint: the constraints depend on each other in a circle".into(),
+        ));
     }
     *constraints = sorted.into_iter().map(|i| constraints[i].clone()).collect();
     Ok(())

@@ -51,6 +51,8 @@ pub struct Expressions {
     pub applied: Vec<f32>,
     /// Per material; `None` where no expression moves it.
     pub materials: Vec<Option<MaterialShift>>,
+    /// The lookAt's yaw and pitch (degrees) this frame, when the avatar has a lookAt.
+    pub gaze: Option<[f32; 2]>,
 }
 
 fn override_amount(rule: Override, weight: f32) -> f32 {
@@ -92,6 +94,7 @@ pub fn evaluate(avatar: &Avatar, weights: &[f32], morphs: &mut [Vec<f32>]) -> Ex
     let mut result = Expressions {
         applied: vec![0.0; expressions.len()],
         materials: vec![None; avatar.materials.len()],
+        gaze: None,
     };
     for (i, e) in expressions.iter().enumerate() {
         let name = e.name.as_str();

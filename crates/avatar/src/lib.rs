@@ -27,6 +27,7 @@ mod mesh;
 pub mod model;
 pub mod morph;
 pub mod mtoon;
+mod order;
 pub mod skeleton;
 pub mod spring;
 pub mod vrm;

@@ -205,9 +205,9 @@ impl Avatar {
         }
 
         let (format, humanoid, expressions) = vrm::parse(&json, &nodes, &meshes, &materials)?;
-        let springs = SpringBones::parse(&json, &nodes)?;
+        let springs = SpringBones::parse(&json, &nodes, &node_order)?;
         let look_at = LookAt::parse(&json);
-        let constraints = constraint::parse(&json, &nodes)?;
+        let constraints = constraint::parse(&json, &nodes, &node_order)?;
         let facing = if format == Format::Vrm0 {
             Quat::from_rotation_y(std::f32::consts::PI)
         } else {

@@ -5,6 +5,7 @@
 use glam::{EulerRot, Mat4, Quat, Vec3};
 use serde_json::Value;
 
+use crate::face::{Face, Param};
 use crate::model::{Avatar, Format};
 
 /// Degrees of gaze yaw (to the avatar's left) and pitch (down) at kamen's gaze of ±1.
@@ -188,6 +189,37 @@ impl LookAt {
             ("lookUp", up),
         ]
     }
+}
+
+/// Turns the eyes (or weights the look expressions among `weights`, one per expression) for
+/// the face's gaze; returns the yaw and pitch (degrees).
+pub fn drive(
+    avatar: &Avatar,
+    look: &LookAt,
+    face: &Face,
+    weights: &mut [f32],
+    rotations: &mut [Quat],
+) -> [f32; 2] {
+    let mean = |l: Param, r: Param| 0.5 * (face.value(&l) + face.value(&r));
+    let (yaw, pitch) = gaze_angles(
+        mean(Param::GazeLX, Param::GazeRX),
+        mean(Param::GazeLY, Param::GazeRY),
+    );
+    match look.kind {
+        LookAtKind::Bone => {
+            for (node, rotation) in look.eye_rotations(avatar, yaw, pitch).into_iter().flatten() {
+                rotations[node] = rotation;
+            }
+        }
+        LookAtKind::Expression => {
+            for (name, weight) in look.expression_weights(yaw, pitch) {
+                if let Some(i) = avatar.expressions.iter().position(|e| e.name == name) {
+                    weights[i] = weight;
+                }
+            }
+        }
+    }
+    [yaw, pitch]
 }
 
 /// kamen's gaze (mean of both eyes, x > 0 to the subject's left, y > 0 up) as lookAt yaw and

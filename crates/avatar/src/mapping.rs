@@ -133,6 +133,15 @@ impl MorphDriver {
     }
 }
 
+/// Drives a VRM expression's weight; expressions are evaluated with their overrides and
+/// binds after every driver (see [`crate::expression`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExpressionDriver {
+    /// Index into the avatar's expressions.
+    pub expression: usize,
+    pub input: Input,
+}
+
 /// Where the config puts the camera.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CameraHint {
@@ -147,6 +156,10 @@ pub enum CameraHint {
 pub struct Rig {
     pub bones: Vec<BoneDriver>,
     pub morphs: Vec<MorphDriver>,
+    pub expressions: Vec<ExpressionDriver>,
+    /// Whether the avatar's VRM expressions and lookAt are evaluated (the mapping without a
+    /// config, on a VRM).
+    pub vrm: bool,
     /// `(mesh, target)` pairs some driver writes (reset to 0 each frame before adding).
     driven: Vec<(usize, usize)>,
     pub scale: Option<f32>,
@@ -395,6 +408,22 @@ fn default_morph_input(name: &str, aa_from_open: bool) -> Option<Input> {
     Some(input)
 }
 
+/// The default input of a VRM expression: as a morph of that name, except `surprised`, a
+/// whole-face expression (often blocking the mouth) that follows wide-open eyes rather than
+/// the mouth.
+fn vrm_expression_input(name: &str, aa_from_open: bool) -> Option<Input> {
+    if name == "surprised" {
+        return Some(Input {
+            shape: None,
+            terms: vec![
+                (Param::Shape("eyeWideLeft".into()), 0.5),
+                (Param::Shape("eyeWideRight".into()), 0.5),
+            ],
+        });
+    }
+    default_morph_input(name, aa_from_open)
+}
+
 /// The mean of a gaze component over both eyes, times `sign`.
 fn both_eyes(left: Param, right: Param, sign: f32) -> Input {
     Input {
@@ -443,6 +472,8 @@ impl Rig {
         Rig {
             bones: Vec::new(),
             morphs: Vec::new(),
+            expressions: Vec::new(),
+            vrm: false,
             driven: Vec::new(),
             scale: None,
             camera: None,
@@ -695,15 +726,23 @@ impl Rig {
                     .flat_map(|m| &m.target_names)
                     .any(|n| is_mouth_open(&normalize_morph_name(n)));
         let mut morphs: Vec<MorphDriver> = Vec::new();
+        let mut expressions: Vec<ExpressionDriver> = Vec::new();
+        rig.vrm = avatar.format != Format::Gltf;
         if vrm_expressions {
             let has = |name: &str| avatar.expressions.iter().any(|e| e.name == name);
             let split_blink = has("blinkLeft") && has("blinkRight");
-            for e in &avatar.expressions {
-                if e.binds.is_empty() || (e.name == "blink" && split_blink) {
+            for (i, e) in avatar.expressions.iter().enumerate() {
+                // With a lookAt, the look expressions follow the gaze through its range maps.
+                let looked_at = avatar.look_at.is_some()
+                    && crate::vrm::LOOK_AT_EXPRESSIONS.contains(&e.name.as_str());
+                if !e.binds_anything() || (e.name == "blink" && split_blink) || looked_at {
                     continue;
                 }
-                if let Some(input) = default_morph_input(&e.name, !has_open) {
-                    morphs.push(MorphDriver::linear(e.name.clone(), e.binds.clone(), input));
+                if let Some(input) = vrm_expression_input(&e.name, !has_open) {
+                    expressions.push(ExpressionDriver {
+                        expression: i,
+                        input,
+                    });
                 }
             }
         } else {
@@ -720,9 +759,13 @@ impl Rig {
             }
         }
 
-        // Eyes: the bones, unless VRM look expressions move them (lookAt type "expression").
+        // Eyes: the bones, unless VRM look expressions move them, or the VRM's lookAt does.
         // ARKit `eyeLook*` targets do not count: on such rigs they shape the lids around
         // eyeballs that the bones still turn.
+        let follows = |input: &Input| {
+            morphs.iter().any(|m| m.input.shares_value(input))
+                || expressions.iter().any(|e| e.input.shares_value(input))
+        };
         let eyes = [
             (Role::LeftEye, GazeLX, GazeLY),
             (Role::RightEye, GazeRX, GazeRY),
@@ -733,7 +776,8 @@ impl Rig {
                 terms: vec![(x.clone(), 1.0), (y.clone(), 1.0)],
             };
             if let Some(e) = find_bone(avatar, role)
-                && !(vrm_expressions && morphs.iter().any(|m| m.input.shares_value(&gaze)))
+                && avatar.look_at.is_none()
+                && !(vrm_expressions && follows(&gaze))
             {
                 model(
                     &mut rig,
@@ -763,10 +807,29 @@ impl Rig {
         ];
         for (bone, input, gain) in features {
             if let Some(node) = bone
-                && !morphs.iter().any(|m| m.input.shares_value(&input))
+                && !follows(&input)
             {
                 model(&mut rig, node, vec![(Vec3::X, input, gain)]);
             }
+        }
+        for driver in expressions {
+            rig.summary.push(format!(
+                "expression {} ← {}",
+                avatar.expressions[driver.expression].name,
+                driver.input.describe()
+            ));
+            rig.expressions.push(driver);
+        }
+        if let Some(look) = &avatar.look_at {
+            rig.summary.push(format!(
+                "lookAt ({}) ← eyes.gaze, ±{} ° yaw, ±{} ° pitch",
+                match look.kind {
+                    crate::look_at::LookAtKind::Bone => "eye bones",
+                    crate::look_at::LookAtKind::Expression => "look expressions",
+                },
+                crate::look_at::GAZE_YAW_DEGREES,
+                crate::look_at::GAZE_PITCH_DEGREES
+            ));
         }
         for morph in morphs {
             rig.summary.push(format!(
@@ -845,5 +908,17 @@ impl Rig {
             let w = &mut pose.weights[mesh][target];
             *w = w.clamp(0.0, 1.0);
         }
+        if self.vrm {
+            let mut weights = vec![0.0; avatar.expressions.len()];
+            for driver in &self.expressions {
+                weights[driver.expression] = driver.input.value(face).clamp(0.0, 1.0);
+            }
+            let gaze = avatar.look_at.as_ref().map(|look| {
+                crate::look_at::drive(avatar, look, face, &mut weights, &mut pose.rotations)
+            });
+            pose.expressions = crate::expression::evaluate(avatar, &weights, &mut pose.weights);
+            pose.expressions.gaze = gaze;
+        }
+        crate::constraint::apply(avatar, &mut pose.rotations);
     }
 }

@@ -2,6 +2,7 @@
 
 use glam::{Mat4, Quat, Vec3};
 
+use crate::expression::Expressions;
 use crate::model::Avatar;
 
 /// What the mapping writes each frame: local rotations of every node and morph weights of
@@ -10,6 +11,8 @@ use crate::model::Avatar;
 pub struct Pose {
     pub rotations: Vec<Quat>,
     pub weights: Vec<Vec<f32>>,
+    /// A VRM's expressions after their overrides, and what they do to its materials.
+    pub expressions: Expressions,
 }
 
 impl Pose {
@@ -22,6 +25,7 @@ impl Pose {
                 .iter()
                 .map(|m| m.default_weights.clone())
                 .collect(),
+            expressions: Expressions::default(),
         }
     }
 }

@@ -15,12 +15,17 @@ use serde_json::Value;
 
 use crate::LoadError;
 use crate::model::{Avatar, Node};
+use crate::order;
 
 /// The fixed simulation step (seconds).
 pub const STEP: f32 = 1.0 / 60.0;
 /// At most this many steps per [`SpringState::advance`]; a longer pause (a hidden tab) skips
 /// ahead instead of freezing the page to catch up.
 const MAX_STEPS_PER_ADVANCE: u32 = 10;
+/// Most joints, and joint × collider tests per step, a file may ask for (real avatars have a
+/// few hundred and a few thousand): each step costs their number.
+const MAX_JOINTS: usize = 4096;
+const MAX_COLLISION_TESTS: usize = 65536;
 /// Length of VRM 0.x's virtual tail behind a chain's last node (metres, in its local space).
 const VRM0_TAIL_LENGTH: f32 = 0.07;
 
@@ -127,7 +132,11 @@ fn broken(what: &str) -> LoadError {
 impl SpringBones {
     /// The spring bones of a VRM 1.0 (`VRMC_springBone`) or 0.x (`VRM.secondaryAnimation`)
     /// file; none for other files.
-    pub(crate) fn parse(json: &Value, nodes: &[Node]) -> Result<SpringBones, LoadError> {
+    pub(crate) fn parse(
+        json: &Value,
+        nodes: &[Node],
+        node_order: &[usize],
+    ) -> Result<SpringBones, LoadError> {
         let node = |value: &Value, what: &str| -> Result<usize, LoadError> {
             index(value)
                 .filter(|&n| n < nodes.len())
@@ -270,59 +279,42 @@ impl SpringBones {
                 }
             }
         }
-        springs.sort(nodes);
+        let pairs: usize = springs.joints.iter().map(|j| j.colliders.len()).sum();
+        if springs.joints.len() > MAX_JOINTS || pairs > MAX_COLLISION_TESTS {
+            return Err(broken(&format!(
+                "{} joints testing {pairs} colliders in all: kamen simulates at most {MAX_JOINTS} joints and {MAX_COLLISION_TESTS} collider tests",
+                springs.joints.len()
+            )));
+        }
+        springs.sort(nodes, node_order);
         Ok(springs)
     }
 
     /// Orders the joints so that each comes after the joints on its parent's ancestry and on
     /// its colliders' ancestry (as three-vrm's `VRMSpringBoneManager` does), keeping the file's
-    /// order otherwise.
-    fn sort(&mut self, nodes: &[Node]) {
-        let mut order = Vec::with_capacity(self.joints.len());
-        let mut done = vec![false; self.joints.len()];
-        let mut visiting = vec![false; self.joints.len()];
-        for j in 0..self.joints.len() {
-            self.visit(j, nodes, &mut done, &mut visiting, &mut order);
+    /// order otherwise; a circular dependency is broken, as three-vrm breaks it.
+    fn sort(&mut self, nodes: &[Node], node_order: &[usize]) {
+        let mut at_node: Vec<Vec<usize>> = vec![Vec::new(); nodes.len()];
+        for (j, joint) in self.joints.iter().enumerate() {
+            at_node[joint.node].push(j);
         }
-        self.joints = order.into_iter().map(|j| self.joints[j].clone()).collect();
-    }
-
-    fn visit(
-        &self,
-        j: usize,
-        nodes: &[Node],
-        done: &mut [bool],
-        visiting: &mut [bool],
-        order: &mut Vec<usize>,
-    ) {
-        if done[j] || visiting[j] {
-            return; // done, or a circular dependency (left in file order)
-        }
-        visiting[j] = true;
-        let joint = &self.joints[j];
-        let mut dependencies: Vec<usize> = joint
-            .colliders
-            .iter()
-            .map(|&c| self.colliders[c].node)
-            .collect();
-        dependencies.extend(nodes[joint.node].parent);
-        for dependency in dependencies {
-            let mut ancestry = Vec::new();
-            let mut at = Some(dependency);
-            while let Some(n) = at {
-                ancestry.push(n);
-                at = nodes[n].parent;
-            }
-            for &n in ancestry.iter().rev() {
-                for k in 0..self.joints.len() {
-                    if self.joints[k].node == n {
-                        self.visit(k, nodes, done, visiting, order);
-                    }
-                }
-            }
-        }
-        done[j] = true;
-        order.push(j);
+        let marked: Vec<bool> = at_node.iter().map(|j| !j.is_empty()).collect();
+        let nearest = order::nearest_marked(nodes, node_order, &marked);
+        let (sorted, _) = order::dependency_order(self.joints.len(), |j| {
+            let joint = &self.joints[j];
+            let parent = nodes[joint.node].parent;
+            let colliders = joint
+                .colliders
+                .iter()
+                .map(|&c| Some(self.colliders[c].node));
+            std::iter::once(parent)
+                .chain(colliders)
+                .flatten()
+                .filter_map(|n| nearest[n])
+                .flat_map(|n| at_node[n].iter().copied())
+                .collect()
+        });
+        self.joints = sorted.into_iter().map(|j| self.joints[j].clone()).collect();
     }
 
     pub fn is_empty(&self) -> bool {
@@ -537,7 +529,7 @@ impl SpringState {
             .normalize();
             rotations[joint.node] = state.rotation;
             world[joint.node] = parent * node.local_matrix(state.rotation);
-            refresh_subtree(avatar, rotations, &mut world, joint.node);
+            refresh_subtree(avatar, rotations, &mut world, &self.is_joint, joint.node);
         }
         for (joint, state) in avatar.springs.joints.iter().zip(&mut self.joints) {
             if let Some(c) = joint.child {
@@ -561,13 +553,22 @@ fn center_inverse(world: &[Mat4], center: Option<usize>) -> Mat4 {
     center.map_or(Mat4::IDENTITY, |c| world[c].inverse())
 }
 
-/// Recomputes the world matrices under `node` from its own.
-fn refresh_subtree(avatar: &Avatar, rotations: &[Quat], world: &mut [Mat4], node: usize) {
+/// Recomputes the world matrices under `node` from its own, down to (not into) other joints,
+/// which recompute theirs when their turn comes (so a step costs the nodes once).
+fn refresh_subtree(
+    avatar: &Avatar,
+    rotations: &[Quat],
+    world: &mut [Mat4],
+    is_joint: &[bool],
+    node: usize,
+) {
     let mut stack: Vec<usize> = avatar.nodes[node].children.clone();
     while let Some(n) = stack.pop() {
         let parent = avatar.nodes[n].parent.expect("a child has a parent");
         world[n] = world[parent] * avatar.nodes[n].local_matrix(rotations[n]);
-        stack.extend(&avatar.nodes[n].children);
+        if !is_joint[n] {
+            stack.extend(&avatar.nodes[n].children);
+        }
     }
 }
 
