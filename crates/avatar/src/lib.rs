@@ -15,6 +15,7 @@
 
 mod accessor;
 mod budget;
+pub mod compressed;
 pub mod config;
 pub mod constraint;
 pub mod expression;

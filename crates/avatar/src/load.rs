@@ -332,7 +332,13 @@ fn validate(gltf: &gltf::Gltf) -> Result<(), LoadError> {
     let mut errors = Vec::new();
     root.validate(root, gltf::json::Path::new, &mut |path, error| {
         let path = path().to_string();
-        if !path.starts_with("extensionsRequired") && !path.starts_with("extensionsUsed") {
+        // An accessor without a buffer view is all zeros (glTF 2.0 allows it; gltf-json wants
+        // a sparse part then, and glTF-Transform writes such morph targets).
+        let zeros = path.starts_with("accessors[")
+            && path.ends_with("].bufferView")
+            && matches!(error, gltf::json::validation::Error::Missing);
+        if !path.starts_with("extensionsRequired") && !path.starts_with("extensionsUsed") && !zeros
+        {
             errors.push(format!("{path}: {error}"));
         }
     });
