@@ -9,15 +9,9 @@
 //                "rotations": { "<node>": [x, y, z, w] } } ]   (node rotations are optional)
 import { readFileSync, writeFileSync } from 'node:fs';
 
-import { GLTFLoader } from 'three/examples/jsm/loaders/GLTFLoader.js';
 import { VRMLoaderPlugin } from '@pixiv/three-vrm';
 
-// Node has no image decoder: textures get a 1×1 stand-in (only their transforms matter here).
-globalThis.self ??= globalThis;
-globalThis.ProgressEvent ??= class ProgressEvent extends Event {
-  constructor(type, init = {}) { super(type); Object.assign(this, init); }
-};
-globalThis.createImageBitmap = async () => ({ width: 1, height: 1, close() {} });
+import { loadGltf } from './node-gltf.mjs';
 
 const [model, casesFile, out] = process.argv.slice(2);
 if (!out) {
@@ -25,10 +19,7 @@ if (!out) {
   process.exit(2);
 }
 const cases = JSON.parse(readFileSync(casesFile, 'utf8'));
-const bytes = readFileSync(model);
-const loader = new GLTFLoader();
-loader.register((parser) => new VRMLoaderPlugin(parser));
-const gltf = await loader.parseAsync(bytes.buffer.slice(bytes.byteOffset, bytes.byteOffset + bytes.byteLength), '');
+const gltf = await loadGltf(model, [(parser) => new VRMLoaderPlugin(parser)]);
 const vrm = gltf.userData.vrm;
 if (!vrm) throw new Error(`${model}: three-vrm did not load it as a VRM`);
 const associations = gltf.parser.associations;

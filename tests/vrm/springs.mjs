@@ -11,8 +11,9 @@
 import { readFileSync, writeFileSync } from 'node:fs';
 
 import * as THREE from 'three';
-import { GLTFLoader } from 'three/examples/jsm/loaders/GLTFLoader.js';
 import { VRMSpringBoneLoaderPlugin } from '@pixiv/three-vrm';
+
+import { loadGltf } from './node-gltf.mjs';
 
 const [model, motionFile, out] = process.argv.slice(2);
 if (!out) {
@@ -20,10 +21,7 @@ if (!out) {
   process.exit(2);
 }
 const motion = JSON.parse(readFileSync(motionFile, 'utf8'));
-const bytes = readFileSync(model);
-const loader = new GLTFLoader();
-loader.register((parser) => new VRMSpringBoneLoaderPlugin(parser));
-const gltf = await loader.parseAsync(bytes.buffer.slice(bytes.byteOffset, bytes.byteOffset + bytes.byteLength), '');
+const gltf = await loadGltf(model, [(parser) => new VRMSpringBoneLoaderPlugin(parser)]);
 const manager = gltf.userData.vrmSpringBoneManager;
 if (!manager) throw new Error(`${model}: three-vrm found no spring bones`);
 const nodes = await gltf.parser.getDependencies('node');

@@ -6,7 +6,10 @@ use glam::{Vec2, Vec3};
 
 use crate::anatomy::{Anatomy, MouthChart};
 use crate::drape::{DrapeSpec, drape, resample};
-use crate::model::{Influences, Joint, Material, Primitive, grid_indices, torus_indices};
+use crate::model::{
+    Influences, Joint, Material, Primitive, Skeleton, Strand, StrandKind, chain_points,
+    grid_indices, torus_indices,
+};
 use crate::shape::{capsule, ellipsoid, gradient_normal, lerp, outer_crossing, smin, smoothstep};
 use crate::tube::{Section, lens_tube, sections_along};
 
@@ -200,8 +203,12 @@ fn collar() -> Primitive {
     prim
 }
 
-fn drawstrings() -> Primitive {
+/// Joints along each drawstring, root and tail included.
+const STRING_JOINTS: usize = 4;
+
+fn drawstrings(skeleton: &mut Skeleton) -> (Primitive, Vec<Strand>) {
     let mut prim = Primitive::new(Material::Accent);
+    let mut strands = Vec::new();
     for side in [1.0_f32, -1.0] {
         let start = outer_crossing(
             &torso_field,
@@ -224,15 +231,23 @@ fn drawstrings() -> Primitive {
             |t| (0.0021 + 0.0012 * smoothstep(0.85, 0.95, t), 0.0021),
         );
         let tip = *path.last().expect("string points");
-        prim.append(rigid_tube(
-            &sections,
-            tip,
-            8,
+        let name = if side > 0.0 {
+            "DrawstringL"
+        } else {
+            "DrawstringR"
+        };
+        let joints = skeleton.add_chain(name, Joint::Chest, &chain_points(&path, STRING_JOINTS));
+        prim.append(lens_tube(&sections, tip, 8, 0.0).into_chain_primitive(
             Material::Accent,
-            Joint::Chest,
+            &joints,
+            |_, _| Vec2::ZERO,
         ));
+        strands.push(Strand {
+            kind: StrandKind::Drawstring,
+            joints,
+        });
     }
-    prim
+    (prim, strands)
 }
 
 fn rigid_tube(
@@ -249,16 +264,20 @@ pub struct BodyParts {
     pub neck: Primitive,
     pub hoodie: Primitive,
     pub accents: Primitive,
+    /// The drawstrings' chains, which swing.
+    pub strands: Vec<Strand>,
 }
 
-pub fn build(anatomy: &Anatomy) -> BodyParts {
+pub fn build(anatomy: &Anatomy, skeleton: &mut Skeleton) -> BodyParts {
     let mut hoodie = torso();
     hoodie.append(hood());
     let mut accents = collar();
-    accents.append(drawstrings());
+    let (strings, strands) = drawstrings(skeleton);
+    accents.append(strings);
     BodyParts {
         neck: neck(anatomy),
         hoodie,
         accents,
+        strands,
     }
 }

@@ -12,7 +12,7 @@ use json::{Index, mesh::Semantic};
 
 use crate::expressions::{TARGET_COUNT, Target};
 use crate::image::{encode_png, srgb_to_linear};
-use crate::model::{Avatar, Joint, Material, Primitive, TextureKind};
+use crate::model::{Avatar, Joint, JointIndex, Material, Primitive, TextureKind};
 
 /// Morph deltas shorter than this (metres) are stored as zero.
 const MORPH_EPSILON: f32 = 2e-5;
@@ -191,7 +191,10 @@ impl Writer {
         let joints: Vec<u8> = prim
             .influences
             .iter()
-            .flat_map(|inf| inf.0.map(|(j, _)| j.index() as u8))
+            .flat_map(|inf| {
+                inf.0
+                    .map(|(j, _)| u8::try_from(j).expect("fewer than 256 joints"))
+            })
             .collect();
         let joints = self.accessor(
             &joints,
@@ -259,7 +262,7 @@ impl Writer {
 }
 
 /// Weights as stored: normalised so their f32 sum is 1 to within rounding.
-fn normalized_weights(influences: [(Joint, f32); 4]) -> [f32; 4] {
+fn normalized_weights(influences: [(JointIndex, f32); 4]) -> [f32; 4] {
     let sum: f32 = influences.iter().map(|(_, w)| w).sum();
     let mut w = influences.map(|(_, w)| w / sum);
     let rest: f32 = w[1..].iter().sum();
@@ -271,7 +274,10 @@ fn extras(value: serde_json::Value) -> json::Extras {
     Some(json::extras::RawValue::from_string(value.to_string()).expect("valid JSON"))
 }
 
-pub fn to_glb(avatar: &Avatar) -> Vec<u8> {
+/// The avatar's glTF JSON and binary buffer. Node order: the skeleton's joints, then one node
+/// per mesh (`avatar.meshes` order); materials in `Material::ALL` order; textures in
+/// `avatar.textures` order.
+pub fn to_gltf(avatar: &Avatar) -> (Vec<u8>, Vec<u8>) {
     let mut w = Writer {
         root: json::Root {
             asset: json::Asset {
@@ -341,33 +347,33 @@ pub fn to_glb(avatar: &Avatar) -> Vec<u8> {
         materials.insert(material, index);
     }
 
-    // Skeleton: joint nodes first, in `Joint::ALL` order, each translated from its parent by a
-    // round number of hundredths of a millimetre (readable in the file); the inverse bind
-    // matrices undo exactly those translations.
-    let local = |joint: Joint| {
-        let parent = joint
-            .parent()
-            .map_or(Vec3::ZERO, |p| avatar.joint_position(p));
-        ((avatar.joint_position(joint) - parent) * 1e5).round() / 1e5
+    // Skeleton: joint nodes first, in the skeleton's order (the body joints in `Joint::ALL`
+    // order, then the strands), each translated from its parent by a round number of
+    // hundredths of a millimetre (readable in the file); the inverse bind matrices undo exactly
+    // those translations.
+    let joints = &avatar.skeleton.joints;
+    let local = |j: usize| {
+        let parent = joints[j]
+            .parent
+            .map_or(Vec3::ZERO, |p| joints[p as usize].position);
+        ((joints[j].position - parent) * 1e5).round() / 1e5
     };
-    let mut bind_positions = [Vec3::ZERO; 10];
-    for joint in Joint::ALL {
-        let parent = joint
-            .parent()
-            .map_or(Vec3::ZERO, |p| bind_positions[p.index()]);
-        bind_positions[joint.index()] = parent + local(joint);
+    let mut bind_positions = vec![Vec3::ZERO; joints.len()];
+    for j in 0..joints.len() {
+        let parent = joints[j]
+            .parent
+            .map_or(Vec3::ZERO, |p| bind_positions[p as usize]);
+        bind_positions[j] = parent + local(j);
     }
-    let joint_nodes: Vec<Index<json::Node>> = Joint::ALL
-        .iter()
-        .map(|&joint| {
-            let children: Vec<Index<json::Node>> = Joint::ALL
-                .iter()
-                .filter(|c| c.parent() == Some(joint))
-                .map(|c| Index::new(c.index() as u32))
+    let joint_nodes: Vec<Index<json::Node>> = (0..joints.len())
+        .map(|j| {
+            let children: Vec<Index<json::Node>> = (0..joints.len())
+                .filter(|&c| joints[c].parent == Some(j as JointIndex))
+                .map(|c| Index::new(c as u32))
                 .collect();
             w.root.push(json::Node {
-                name: Some(joint.name().into()),
-                translation: Some(local(joint).to_array()),
+                name: Some(joints[j].name.clone()),
+                translation: Some(local(j).to_array()),
                 children: (!children.is_empty()).then_some(children),
                 ..Default::default()
             })
@@ -379,7 +385,7 @@ pub fn to_glb(avatar: &Avatar) -> Vec<u8> {
         .collect();
     let ibm = w.accessor(
         &f32_bytes(inverse_binds),
-        Joint::ALL.len(),
+        joints.len(),
         ComponentType::F32,
         Type::Mat4,
         None,
@@ -435,16 +441,25 @@ pub fn to_glb(avatar: &Avatar) -> Vec<u8> {
         extras: None,
     });
 
-    let json_bytes = w.root.to_vec().expect("glTF JSON serialises");
+    (w.root.to_vec().expect("glTF JSON serialises"), w.bin)
+}
+
+/// A GLB container of a glTF JSON document and its binary chunk.
+pub fn glb(json: Vec<u8>, bin: Vec<u8>) -> Vec<u8> {
     gltf::binary::Glb {
         header: gltf::binary::Header {
             magic: *b"glTF",
             version: 2,
             length: 0,
         },
-        json: json_bytes.into(),
-        bin: Some(w.bin.into()),
+        json: json.into(),
+        bin: Some(bin.into()),
     }
     .to_vec()
     .expect("GLB to memory")
+}
+
+pub fn to_glb(avatar: &Avatar) -> Vec<u8> {
+    let (json, bin) = to_gltf(avatar);
+    glb(json, bin)
 }

@@ -8,7 +8,10 @@ use glam::{Vec2, Vec3};
 use crate::anatomy::{HEAD_CENTRE, head_field};
 use crate::body::body_field;
 use crate::drape::{DrapeSpec, drape, resample};
-use crate::model::{Influences, Joint, Material, Primitive, fan_indices, grid_indices};
+use crate::model::{
+    Influences, Joint, JointIndex, Material, Primitive, Skeleton, Strand, StrandKind, chain_points,
+    fan_indices, grid_indices,
+};
 use crate::shape::{gradient_normal, lerp, outer_crossing, smoothstep};
 use crate::tube::{lens_tube, sections_along};
 
@@ -172,11 +175,17 @@ fn hair_normal(p: Vec3) -> Vec3 {
     (gradient_normal(&support_field, p) + (p - CAP_CENTRE).normalize()).normalize()
 }
 
-fn lock(spec: &Lock) -> Primitive {
+/// Joints along each swinging lock, root and tail included.
+const LOCK_JOINTS: usize = 5;
+const AHOGE_JOINTS: usize = 4;
+
+fn lock(spec: &Lock, skeleton: &mut Skeleton, name: &str, kind: StrandKind) -> (Primitive, Strand) {
     let points = lock_path(spec, 17);
-    strand(&points, spec.width, HEAD_CURVATURE, |i| {
+    let joints = skeleton.add_chain(name, Joint::Head, &chain_points(&points, LOCK_JOINTS));
+    let prim = strand(&points, spec.width, HEAD_CURVATURE, &joints, |i| {
         hair_normal(points[i])
-    })
+    });
+    (prim, Strand { kind, joints })
 }
 
 /// The back of the bob as one continuous sheet of hair from the crown to the nape: its lower
@@ -248,11 +257,12 @@ fn back_curtain() -> Primitive {
     prim
 }
 
-/// A lock's tube along `points`: wide and flat, tapering to a point.
+/// A lock's tube along `points`: wide and flat, tapering to a point, skinned to `chain`.
 fn strand(
     points: &[Vec3],
     width: f32,
     curvature: f32,
+    chain: &[JointIndex],
     normal_at: impl Fn(usize) -> Vec3,
 ) -> Primitive {
     let sections = sections_along(points, normal_at, |u| {
@@ -260,16 +270,15 @@ fn strand(
         (0.5 * width * taper.max(0.02), 0.0036 * (1.0 - 0.55 * u))
     });
     let tip = *points.last().expect("lock points");
-    lens_tube(&sections, tip, 6, curvature).into_primitive(
+    lens_tube(&sections, tip, 6, curvature).into_chain_primitive(
         Material::Hair,
-        Joint::Head,
+        chain,
         |p, across| Vec2::new(across, height_v(p.y)),
-        None,
     )
 }
 
 /// The single lock standing up from the crown and curling over to one side.
-fn ahoge() -> Primitive {
+fn ahoge(skeleton: &mut Skeleton) -> (Primitive, Strand) {
     let root = cap_point(0.16, 0.5) - Vec3::Y * 0.002;
     let points: Vec<Vec3> = (0..=14)
         .map(|i| {
@@ -281,15 +290,38 @@ fn ahoge() -> Primitive {
             )
         })
         .collect();
-    strand(&points, 0.012, 0.0, |_| Vec3::Z)
+    let joints = skeleton.add_chain("Ahoge", Joint::Head, &chain_points(&points, AHOGE_JOINTS));
+    let prim = strand(&points, 0.012, 0.0, &joints, |_| Vec3::Z);
+    (
+        prim,
+        Strand {
+            kind: StrandKind::Ahoge,
+            joints,
+        },
+    )
 }
 
-pub fn build() -> Primitive {
+/// The hair, and its strands that swing (each lock's own chain of joints under the Head).
+pub fn build(skeleton: &mut Skeleton) -> (Primitive, Vec<Strand>) {
     let mut hair = cap();
+    let mut strands = Vec::new();
+    let (mut fringe, mut side) = (0, 0);
     for spec in locks() {
-        hair.append(lock(&spec));
+        let (name, kind) = if spec.polar < 25.0 {
+            fringe += 1;
+            (format!("Fringe{fringe}"), StrandKind::Fringe)
+        } else {
+            side += 1;
+            let which = if spec.azimuth > 0.0 { "L" } else { "R" };
+            (format!("SideLock{which}{side}"), StrandKind::SideLock)
+        };
+        let (prim, strand) = lock(&spec, skeleton, &name, kind);
+        hair.append(prim);
+        strands.push(strand);
     }
     hair.append(back_curtain());
-    hair.append(ahoge());
-    hair
+    let (prim, strand) = ahoge(skeleton);
+    hair.append(prim);
+    strands.push(strand);
+    (hair, strands)
 }

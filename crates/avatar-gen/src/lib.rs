@@ -1,6 +1,7 @@
 //! kamen's own default avatar, generated from code: a stylised head and shoulders with a
-//! skeleton (Hips … Head, Jaw, eyes, upper eyelids) and ARKit/VRM morph targets, written as a
-//! binary glTF; plus the background images the animator offers.
+//! skeleton (Hips … Head, Jaw, eyes, upper eyelids, the joints of the hair's and drawstrings'
+//! strands) and ARKit/VRM morph targets, written as a binary glTF and as VRM 1.0; plus the
+//! background images the animator offers.
 //!
 //! Everything is deterministic: the same code writes the same bytes.
 
@@ -20,6 +21,7 @@ pub mod preview;
 mod shape;
 mod textures;
 mod tube;
+mod vrm_out;
 
 use std::path::Path;
 
@@ -31,14 +33,28 @@ pub use model::{Avatar, Joint};
 
 /// Where the generated files go inside an assets directory.
 pub const AVATAR_FILE: &str = "avatars/kamen.glb";
+pub const VRM_FILE: &str = "avatars/kamen.vrm";
 pub const BACKGROUND_DIR: &str = "backgrounds";
 
 /// Builds the avatar in memory.
 pub fn build_avatar() -> Avatar {
     let anatomy = anatomy::Anatomy::new();
+    let [left_eye, right_eye] = anatomy.eyes.map(|e| e.centre);
+    let mut skeleton = model::Skeleton::new(Joint::ALL.map(|joint| match joint {
+        Joint::Hips => Vec3::new(0.0, 1.0, -0.02),
+        Joint::Spine => Vec3::new(0.0, 1.13, -0.02),
+        Joint::Chest => Vec3::new(0.0, 1.30, -0.022),
+        Joint::Neck => Vec3::new(0.0, 1.465, -0.016),
+        Joint::Head => Vec3::new(0.0, 1.525, -0.018),
+        Joint::Jaw => anatomy.jaw_pivot,
+        Joint::LeftEye | Joint::LeftEyelid => left_eye,
+        Joint::RightEye | Joint::RightEyelid => right_eye,
+    }));
     let head = head::build(&anatomy);
     let eyes = eyes::build(&anatomy);
-    let body = body::build(&anatomy);
+    let (hair, mut strands) = hair::build(&mut skeleton);
+    let body = body::build(&anatomy, &mut skeleton);
+    strands.extend(body.strands);
 
     let mut skin = head.skin;
     skin.append(eyes.lids);
@@ -61,7 +77,7 @@ pub fn build_avatar() -> Avatar {
     };
     let hair = model::Mesh {
         name: "Hair",
-        primitives: vec![hair::build(), mask::build()],
+        primitives: vec![hair, mask::build()],
         morphed: false,
     };
     let body_mesh = model::Mesh {
@@ -69,20 +85,9 @@ pub fn build_avatar() -> Avatar {
         primitives: vec![body.neck, body.hoodie, body.accents],
         morphed: false,
     };
-
-    let [left_eye, right_eye] = anatomy.eyes.map(|e| e.centre);
-    let joint_positions = Joint::ALL.map(|joint| match joint {
-        Joint::Hips => Vec3::new(0.0, 1.0, -0.02),
-        Joint::Spine => Vec3::new(0.0, 1.13, -0.02),
-        Joint::Chest => Vec3::new(0.0, 1.30, -0.022),
-        Joint::Neck => Vec3::new(0.0, 1.465, -0.016),
-        Joint::Head => Vec3::new(0.0, 1.525, -0.018),
-        Joint::Jaw => anatomy.jaw_pivot,
-        Joint::LeftEye | Joint::LeftEyelid => left_eye,
-        Joint::RightEye | Joint::RightEyelid => right_eye,
-    });
     Avatar {
-        joint_positions,
+        skeleton,
+        strands,
         meshes: vec![face, eye_mesh, hair, body_mesh],
         textures: textures::all(&anatomy),
     }
@@ -93,10 +98,19 @@ pub fn avatar_glb(avatar: &Avatar) -> Vec<u8> {
     gltf_out::to_glb(avatar)
 }
 
-/// Writes the avatar and the backgrounds under `assets_dir`; returns the paths written.
+/// The avatar as VRM 1.0 (MToon, spring bones, expressions, lookAt).
+pub fn avatar_vrm(avatar: &Avatar) -> Vec<u8> {
+    vrm_out::to_vrm(avatar)
+}
+
+/// Writes the avatar (glTF and VRM) and the backgrounds under `assets_dir`; returns the paths
+/// written.
 pub fn write_assets(assets_dir: &Path, avatar: &Avatar) -> anyhow::Result<Vec<std::path::PathBuf>> {
     let mut written = Vec::new();
-    let mut files = vec![(assets_dir.join(AVATAR_FILE), avatar_glb(avatar))];
+    let mut files = vec![
+        (assets_dir.join(AVATAR_FILE), avatar_glb(avatar)),
+        (assets_dir.join(VRM_FILE), avatar_vrm(avatar)),
+    ];
     for background in backgrounds::all() {
         files.push((
             assets_dir

@@ -69,22 +69,28 @@ impl Joint {
     }
 }
 
+/// A joint of the skeleton by index: the body joints are `Joint::index()`, strand chains
+/// follow them.
+pub type JointIndex = u16;
+
+impl From<Joint> for JointIndex {
+    fn from(joint: Joint) -> JointIndex {
+        joint.index() as JointIndex
+    }
+}
+
 /// Up to four joint influences of one vertex; weights sum to 1.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Influences(pub [(Joint, f32); 4]);
+pub struct Influences(pub [(JointIndex, f32); 4]);
 
 impl Influences {
-    pub fn rigid(joint: Joint) -> Self {
-        Influences([
-            (joint, 1.0),
-            (Joint::Hips, 0.0),
-            (Joint::Hips, 0.0),
-            (Joint::Hips, 0.0),
-        ])
+    pub fn rigid(joint: impl Into<JointIndex>) -> Self {
+        Influences([(joint.into(), 1.0), (0, 0.0), (0, 0.0), (0, 0.0)])
     }
 
     /// `b` with weight `t`, `a` with weight `1 − t`.
-    pub fn blend(a: Joint, b: Joint, t: f32) -> Self {
+    pub fn blend(a: impl Into<JointIndex>, b: impl Into<JointIndex>, t: f32) -> Self {
+        let (a, b) = (a.into(), b.into());
         let t = t.clamp(0.0, 1.0);
         if t <= 1e-4 || a == b {
             return Self::rigid(a);
@@ -92,8 +98,104 @@ impl Influences {
         if t >= 1.0 - 1e-4 {
             return Self::rigid(b);
         }
-        Influences([(a, 1.0 - t), (b, t), (Joint::Hips, 0.0), (Joint::Hips, 0.0)])
+        Influences([(a, 1.0 - t), (b, t), (0, 0.0), (0, 0.0)])
     }
+}
+
+/// One joint of the skeleton: its name, parent and bind position (world, metres).
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointNode {
+    pub name: String,
+    pub parent: Option<JointIndex>,
+    pub position: Vec3,
+}
+
+/// The skeleton: the body joints in `Joint::ALL` order, then the strand chains' joints, each
+/// after its parent (the glTF node and skin joint order).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Skeleton {
+    pub joints: Vec<JointNode>,
+}
+
+impl Skeleton {
+    pub fn new(body: [Vec3; 10]) -> Skeleton {
+        Skeleton {
+            joints: Joint::ALL
+                .iter()
+                .map(|j| JointNode {
+                    name: j.name().into(),
+                    parent: j.parent().map(JointIndex::from),
+                    position: body[j.index()],
+                })
+                .collect(),
+        }
+    }
+
+    pub fn position(&self, joint: impl Into<JointIndex>) -> Vec3 {
+        self.joints[joint.into() as usize].position
+    }
+
+    /// Adds a chain of joints at `points` (root first), named `name_0`, `name_1`, …, under
+    /// `parent`; returns their indices.
+    pub fn add_chain(
+        &mut self,
+        name: &str,
+        parent: impl Into<JointIndex>,
+        points: &[Vec3],
+    ) -> Vec<JointIndex> {
+        let mut parent = parent.into();
+        points
+            .iter()
+            .enumerate()
+            .map(|(k, &position)| {
+                let index = self.joints.len() as JointIndex;
+                self.joints.push(JointNode {
+                    name: format!("{name}_{k}"),
+                    parent: Some(parent),
+                    position,
+                });
+                parent = index;
+                index
+            })
+            .collect()
+    }
+}
+
+/// Where a strand's joints lie along it: `count` joints evenly from root (0) to tip (1) of a
+/// polyline, positions interpolated between its points.
+pub fn chain_points(points: &[Vec3], count: usize) -> Vec<Vec3> {
+    let last = (points.len() - 1) as f32;
+    (0..count)
+        .map(|k| {
+            let at = last * k as f32 / (count - 1) as f32;
+            let i = (at.floor() as usize).min(points.len() - 2);
+            points[i].lerp(points[i + 1], at - i as f32)
+        })
+        .collect()
+}
+
+/// The influences of a point `along` (0 root … 1 tip) a strand skinned to `chain` (joints
+/// evenly along it): the two joints around it, blended.
+pub fn along_chain(chain: &[JointIndex], along: f32) -> Influences {
+    let at = along.clamp(0.0, 1.0) * (chain.len() - 1) as f32;
+    let k = (at.floor() as usize).min(chain.len() - 2);
+    Influences::blend(chain[k], chain[k + 1], at - k as f32)
+}
+
+/// What a spring chain is (its settings in the VRM come from it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StrandKind {
+    Fringe,
+    SideLock,
+    Ahoge,
+    Drawstring,
+}
+
+/// A chain of joints that swings (a VRM spring), root first; the last joint is its tail.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Strand {
+    pub kind: StrandKind,
+    pub joints: Vec<JointIndex>,
 }
 
 /// Surface materials (glTF PBR metallic-roughness, no metal anywhere).
@@ -321,15 +423,16 @@ impl Texture {
 }
 
 pub struct Avatar {
-    /// World-space bind position of each joint, indexed by `Joint::index`.
-    pub joint_positions: [Vec3; 10],
+    pub skeleton: Skeleton,
+    /// The chains of the skeleton that swing.
+    pub strands: Vec<Strand>,
     pub meshes: Vec<Mesh>,
     pub textures: Vec<Texture>,
 }
 
 impl Avatar {
-    pub fn joint_position(&self, joint: Joint) -> Vec3 {
-        self.joint_positions[joint.index()]
+    pub fn joint_position(&self, joint: impl Into<JointIndex>) -> Vec3 {
+        self.skeleton.position(joint)
     }
 
     pub fn triangle_count(&self) -> usize {

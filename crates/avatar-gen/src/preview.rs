@@ -6,7 +6,7 @@ use glam::{Mat4, Quat, Vec2, Vec3, Vec4Swizzles};
 
 use crate::expressions::Target;
 use crate::image::{self, Image};
-use crate::model::{Avatar, Joint, Material, Primitive, Texture};
+use crate::model::{Avatar, Joint, JointIndex, Material, Primitive, Texture};
 
 /// Joint rotations (local, on top of the identity rest rotations) and morph weights.
 #[derive(Debug, Clone, Default)]
@@ -15,28 +15,32 @@ pub struct Pose {
     pub morphs: Vec<(Target, f32)>,
 }
 
-/// Bind-to-posed matrix of every joint (indexed by `Joint::index`).
-pub fn skinning_matrices(avatar: &Avatar, pose: &Pose) -> [Mat4; 10] {
-    let mut globals = [Mat4::IDENTITY; 10];
-    for joint in Joint::ALL {
+/// Bind-to-posed matrix of every joint of the skeleton (in its order).
+pub fn skinning_matrices(avatar: &Avatar, pose: &Pose) -> Vec<Mat4> {
+    let joints = &avatar.skeleton.joints;
+    let mut globals = vec![Mat4::IDENTITY; joints.len()];
+    for (j, joint) in joints.iter().enumerate() {
         let rotation = pose
             .rotations
             .iter()
-            .filter(|(j, _)| *j == joint)
+            .filter(|(r, _)| JointIndex::from(*r) as usize == j)
             .fold(Quat::IDENTITY, |acc, (_, q)| acc * *q);
-        let position = avatar.joint_position(joint);
-        let (parent_global, parent_position) = match joint.parent() {
-            Some(parent) => (globals[parent.index()], avatar.joint_position(parent)),
+        let (parent_global, parent_position) = match joint.parent {
+            Some(p) => (globals[p as usize], joints[p as usize].position),
             None => (Mat4::IDENTITY, Vec3::ZERO),
         };
-        globals[joint.index()] =
-            parent_global * Mat4::from_rotation_translation(rotation, position - parent_position);
+        globals[j] = parent_global
+            * Mat4::from_rotation_translation(rotation, joint.position - parent_position);
     }
-    Joint::ALL.map(|j| globals[j.index()] * Mat4::from_translation(-avatar.joint_position(j)))
+    joints
+        .iter()
+        .zip(globals)
+        .map(|(joint, global)| global * Mat4::from_translation(-joint.position))
+        .collect()
 }
 
 /// Posed world positions and normals of a primitive.
-pub fn pose_primitive(prim: &Primitive, pose: &Pose, matrices: &[Mat4; 10]) -> Vec<(Vec3, Vec3)> {
+pub fn pose_primitive(prim: &Primitive, pose: &Pose, matrices: &[Mat4]) -> Vec<(Vec3, Vec3)> {
     (0..prim.vertex_count())
         .map(|i| {
             let mut p = prim.positions[i];
@@ -49,7 +53,7 @@ pub fn pose_primitive(prim: &Primitive, pose: &Pose, matrices: &[Mat4; 10]) -> V
             let mut normal = Vec3::ZERO;
             for &(joint, w) in &prim.influences[i].0 {
                 if w > 0.0 {
-                    let m = matrices[joint.index()];
+                    let m = matrices[joint as usize];
                     skinned += m.transform_point3(p) * w;
                     normal += m.transform_vector3(prim.normals[i]) * w;
                 }

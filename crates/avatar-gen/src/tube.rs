@@ -6,7 +6,7 @@ use std::f32::consts::TAU;
 use glam::{Vec2, Vec3};
 
 use crate::expressions::Deltas;
-use crate::model::{Influences, Joint, Material, Primitive};
+use crate::model::{Influences, Joint, JointIndex, Material, Primitive, along_chain};
 
 /// One cross-section of a tube.
 #[derive(Debug, Clone, Copy)]
@@ -42,6 +42,29 @@ impl Tube {
         uv: impl Fn(Vec3, f32) -> Vec2,
         morphs: Option<&dyn Fn(Vec3, Vec3) -> Deltas>,
     ) -> Primitive {
+        let influences = vec![Influences::rigid(joint); self.positions.len()];
+        self.into_skinned(material, influences, uv, morphs)
+    }
+
+    /// The tube as a primitive skinned along `chain` (joints evenly from its root to its tip),
+    /// so a swinging chain bends it.
+    pub fn into_chain_primitive(
+        self,
+        material: Material,
+        chain: &[JointIndex],
+        uv: impl Fn(Vec3, f32) -> Vec2,
+    ) -> Primitive {
+        let influences = self.along.iter().map(|&a| along_chain(chain, a)).collect();
+        self.into_skinned(material, influences, uv, None)
+    }
+
+    fn into_skinned(
+        self,
+        material: Material,
+        influences: Vec<Influences>,
+        uv: impl Fn(Vec3, f32) -> Vec2,
+        morphs: Option<&dyn Fn(Vec3, Vec3) -> Deltas>,
+    ) -> Primitive {
         let mut prim = Primitive::new(material);
         prim.uvs = self
             .positions
@@ -49,7 +72,7 @@ impl Tube {
             .zip(&self.across)
             .map(|(&p, &u)| uv(p, u))
             .collect();
-        prim.influences = vec![Influences::rigid(joint); self.positions.len()];
+        prim.influences = influences;
         if let Some(morphs) = morphs {
             prim.morphs = self
                 .positions

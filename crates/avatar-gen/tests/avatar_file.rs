@@ -728,3 +728,46 @@ fn thesis_config_names_real_joints_and_every_value() {
     }
     assert!(config["scale_factor"].is_number() && config["camera_offsetY"].is_number());
 }
+
+#[test]
+fn every_strand_joint_bends_its_own_lock_or_drawstring_only() {
+    let model = load();
+    let strands: Vec<&String> = model
+        .joint_names
+        .iter()
+        .filter(|n| n.ends_with("_0"))
+        .filter(|n| {
+            ["Fringe", "SideLock", "Ahoge", "Drawstring"]
+                .iter()
+                .any(|p| n.starts_with(p))
+        })
+        .collect();
+    assert_eq!(strands.len(), 9 + 4 + 1 + 2, "{strands:?}");
+    for root in strands {
+        let name = root.trim_end_matches("_0");
+        let material = if name.starts_with("Drawstring") {
+            "Accent"
+        } else {
+            "Hair"
+        };
+        let pivot = model.node_position(root);
+        // Turning the root joint swings the whole strand (at most 0.35 m long) about its root…
+        let m = joint_motion(&model, root, Quat::from_rotation_x(0.4));
+        let moved = largest_motion(&model, &m, |_, _, _| true);
+        assert!(moved > 0.01, "{root} swings its strand {moved}");
+        let elsewhere = largest_motion(&model, &m, |_, mat, p| {
+            mat != material || (p - pivot).length() > 0.36
+        });
+        assert!(elsewhere < 1e-6, "{root} moves something else {elsewhere}");
+        // …and its second joint only the part of it beyond.
+        let second = format!("{name}_1");
+        let m = joint_motion(&model, &second, Quat::from_rotation_x(0.4));
+        let near_root = largest_motion(&model, &m, |_, mat, p| {
+            mat == material && (p - pivot).length() < 0.004
+        });
+        assert!(
+            near_root < 1e-6,
+            "{second} moves the strand's root {near_root}"
+        );
+    }
+}

@@ -731,11 +731,19 @@ impl Rig {
         if vrm_expressions {
             let has = |name: &str| avatar.expressions.iter().any(|e| e.name == name);
             let split_blink = has("blinkLeft") && has("blinkRight");
+            // "Perfect sync": a VRM with (most of) the ARKit shapes as its own expressions is
+            // driven by them alone; its presets would show the same smile, blink or vowel twice.
+            let perfect_sync = ARKIT_BLENDSHAPES.iter().filter(|n| has(n)).count() >= 26;
             for (i, e) in avatar.expressions.iter().enumerate() {
                 // With a lookAt, the look expressions follow the gaze through its range maps.
                 let looked_at = avatar.look_at.is_some()
                     && crate::vrm::LOOK_AT_EXPRESSIONS.contains(&e.name.as_str());
-                if !e.binds_anything() || (e.name == "blink" && split_blink) || looked_at {
+                let preset = crate::vrm::PRESETS.contains(&e.name.as_str());
+                if !e.binds_anything()
+                    || (e.name == "blink" && split_blink)
+                    || looked_at
+                    || (perfect_sync && preset)
+                {
                     continue;
                 }
                 if let Some(input) = vrm_expression_input(&e.name, !has_open) {

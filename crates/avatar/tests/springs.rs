@@ -396,3 +396,116 @@ fn the_simulation_runs_at_its_own_fixed_step_whatever_the_frame_rate() {
         assert!(worst < 1e-3, "{fps} fps differs by {:.2} mm", worst * 1e3);
     }
 }
+
+fn kamen_vrm() -> PathBuf {
+    repo_root().join("assets/avatars/kamen.vrm")
+}
+
+#[test]
+fn kamen_vrm_springs_match_three_vrm_within_a_millimetre() {
+    let (worst, swing, steps) = compare(&kamen_vrm(), "Head");
+    println!(
+        "kamen.vrm: {steps} steps, largest difference from three-vrm {:.4} mm, hair swung up to {:.1} cm",
+        worst * 1e3,
+        swing * 1e2
+    );
+    assert!(swing > 0.005, "the motion swings the hair: {swing}");
+}
+
+/// How deep the hair's joints sink into kamen.vrm's head spheres over the head motion (the
+/// deepest, negative when they stay out).
+fn deepest_into_kamens_head(avatar: &Avatar, spheres: &[(usize, Vec3, f32)]) -> f32 {
+    let head = avatar.node_by_name("Head").unwrap();
+    let motion = head_motion(avatar.nodes[head].rotation);
+    let mut state = SpringState::new(avatar);
+    let rest: Vec<Quat> = avatar.nodes.iter().map(|n| n.rotation).collect();
+    let hair: Vec<usize> = (0..avatar.nodes.len())
+        .filter(|&n| {
+            let name = &avatar.nodes[n].name;
+            (name.starts_with("Fringe") || name.starts_with("SideLock")) && !name.ends_with("_0")
+        })
+        .collect();
+    assert!(hair.len() >= 40, "{} hair joints", hair.len());
+    let mut deepest = f32::MIN;
+    for q in &motion {
+        let mut rotations = rest.clone();
+        rotations[head] = *q;
+        state.step(avatar, &mut rotations, STEP);
+        let world = kamen_avatar::world_matrices(avatar, &rotations, Mat4::IDENTITY);
+        for &(node, offset, radius) in spheres {
+            let centre = world[node].transform_point3(offset);
+            for &n in &hair {
+                deepest = deepest.max(radius - (world[n].w_axis.truncate() - centre).length());
+            }
+        }
+    }
+    deepest
+}
+
+#[test]
+fn kamen_vrm_colliders_keep_the_hair_out_of_the_head() {
+    let avatar = load(&kamen_vrm());
+    let head = avatar.node_by_name("Head").unwrap();
+    let spheres: Vec<(usize, Vec3, f32)> = avatar
+        .springs
+        .colliders
+        .iter()
+        .filter(|c| c.node == head)
+        .filter_map(|c| match c.shape {
+            kamen_avatar::spring::Shape::Sphere { offset, radius, .. } => {
+                Some((c.node, offset, radius))
+            }
+            _ => None,
+        })
+        .collect();
+    assert_eq!(spheres.len(), 3, "cranium, face and back of the head");
+    let with = deepest_into_kamens_head(&avatar, &spheres);
+    let mut without = avatar.clone();
+    for joint in &mut without.springs.joints {
+        joint.colliders.clear();
+    }
+    let through = deepest_into_kamens_head(&without, &spheres);
+    println!(
+        "kamen.vrm hair: {:.1} mm into the head spheres without colliders, {:.2} mm with (negative: outside)",
+        through * 1e3,
+        with * 1e3
+    );
+    assert!(
+        through > 0.005,
+        "without colliders the hair sinks in: {through}"
+    );
+    assert!(with <= 0.0, "the colliders hold the hair out: {with}");
+}
+
+#[test]
+fn kamen_vrm_hair_keeps_its_modelled_shape_when_the_head_is_still() {
+    let avatar = load(&kamen_vrm());
+    let rest: Vec<Quat> = avatar.nodes.iter().map(|n| n.rotation).collect();
+    let at_rest = kamen_avatar::world_matrices(&avatar, &rest, Mat4::IDENTITY);
+    let mut state = SpringState::new(&avatar);
+    let mut rotations = rest.clone();
+    for _ in 0..(3.0 / STEP) as usize {
+        rotations.clone_from(&rest);
+        state.step(&avatar, &mut rotations, STEP);
+    }
+    let settled = kamen_avatar::world_matrices(&avatar, &rotations, Mat4::IDENTITY);
+    let (worst, node) = (0..avatar.nodes.len())
+        .map(|n| {
+            (
+                (settled[n].w_axis - at_rest[n].w_axis).truncate().length(),
+                n,
+            )
+        })
+        .fold((0.0_f32, 0), |a, b| if b.0 > a.0 { b } else { a });
+    println!(
+        "kamen.vrm at rest: the strands settle within {:.1} mm ({})",
+        worst * 1e3,
+        avatar.nodes[node].name
+    );
+    assert!(
+        worst < 0.012,
+        "{} sags {:.1} mm",
+        avatar.nodes[node].name,
+        worst * 1e3
+    );
+}

@@ -649,3 +649,102 @@ fn node_constraints_match_three_vrm() {
         }
     }
 }
+
+fn kamen_vrm() -> PathBuf {
+    kamen_testdata::workspace_root().join("assets/avatars/kamen.vrm")
+}
+
+#[test]
+fn kamen_vrm_expressions_and_look_at_match_three_vrm() {
+    let cases: Vec<Case> = vec![
+        (vec![("happy", 1.0), ("blink", 1.0), ("aa", 1.0)], 0.0, 0.0),
+        (
+            vec![("surprised", 0.7), ("blink", 1.0), ("oh", 1.0)],
+            0.0,
+            0.0,
+        ),
+        (
+            vec![("angry", 0.5), ("sad", 0.5), ("relaxed", 0.5)],
+            12.0,
+            -8.0,
+        ),
+        (
+            vec![
+                ("jawOpen", 0.6),
+                ("mouthSmileLeft", 0.8),
+                ("eyeBlinkRight", 1.0),
+                ("tongueOut", 0.5),
+            ],
+            -25.0,
+            15.0,
+        ),
+        (
+            vec![
+                ("blinkLeft", 1.0),
+                ("lookUp", 1.0),
+                ("ih", 0.4),
+                ("ee", 0.3),
+                ("ou", 0.2),
+            ],
+            40.0,
+            -30.0,
+        ),
+    ];
+    let compared = compare_with_three_vrm(&kamen_vrm(), &cases);
+    println!("kamen.vrm: {compared} values equal to three-vrm's");
+    assert!(compared > 1000);
+}
+
+#[test]
+fn kamen_vrm_is_driven_by_its_arkit_expressions_with_the_look_at_on_the_eye_bones() {
+    let avatar = Avatar::load(&std::fs::read(kamen_vrm()).unwrap(), &HashMap::new()).unwrap();
+    assert_eq!(avatar.format, kamen_avatar::Format::Vrm1);
+    let rig = Rig::new(&avatar, None).unwrap();
+    let driven: Vec<&str> = rig
+        .expressions
+        .iter()
+        .map(|d| avatar.expressions[d.expression].name.as_str())
+        .collect();
+    // Perfect sync: the 52 ARKit expressions, none of the presets (which would add a second
+    // smile, blink or vowel).
+    for name in kamen_protocol::ARKIT_BLENDSHAPES {
+        assert!(driven.contains(&name), "{name} not driven: {driven:?}");
+    }
+    assert!(
+        driven
+            .iter()
+            .all(|n| !kamen_avatar::vrm::PRESETS.contains(n)),
+        "{driven:?}"
+    );
+    let mut face = Face::default();
+    face.shapes.insert("jawOpen".into(), 0.7);
+    face.shapes.insert("eyeBlinkLeft".into(), 1.0);
+    face.eyes.gaze_l = [1.0, 0.0];
+    face.eyes.gaze_r = [1.0, 0.0];
+    let mut pose = Pose::rest(&avatar);
+    rig.apply(&avatar, &face, &mut pose);
+    let face_mesh = avatar.meshes.iter().position(|m| m.name == "Face").unwrap();
+    let target = |name: &str| {
+        avatar.meshes[face_mesh]
+            .target_names
+            .iter()
+            .position(|t| t == name)
+            .unwrap()
+    };
+    assert!((pose.weights[face_mesh][target("jawOpen")] - 0.7).abs() < 1e-6);
+    assert!((pose.weights[face_mesh][target("eyeBlinkLeft")] - 1.0).abs() < 1e-6);
+    assert_eq!(
+        pose.weights[face_mesh][target("aa")],
+        0.0,
+        "no viseme on top"
+    );
+    // The lookAt turns the eye bones 20° to the avatar's left at full gaze (30° in, 20° out).
+    let left_eye = *avatar.humanoid.get("leftEye").unwrap();
+    let (yaw, _, _) = pose.rotations[left_eye].to_euler(glam::EulerRot::YXZ);
+    assert!(
+        (yaw.to_degrees() - 20.0).abs() < 0.01,
+        "{}",
+        yaw.to_degrees()
+    );
+    assert_eq!(pose.expressions.gaze, Some([30.0, 0.0]));
+}

@@ -18,6 +18,10 @@ pub fn avatar_path() -> PathBuf {
         .join(kamen_avatar_gen::AVATAR_FILE)
 }
 
+pub fn vrm_path() -> PathBuf {
+    repo_root().join("assets").join(kamen_avatar_gen::VRM_FILE)
+}
+
 pub struct Primitive {
     pub mesh: String,
     pub material: String,
