@@ -30,9 +30,11 @@ stage "mediapipe reference" "$KAMEN_MEDIAPIPE_PYTHON" bench/mediapipe_reference.
 stage "cargo test" cargo test --workspace --release
 # kamen-animator: the wasm page (prints its gzipped size), then its browser tests in headless
 # Chromium against the real relay (avatars load and render, frames move bones, morphs and
-# pixels, thesis config, connection loss, 8 avatars; screenshots to docs/screenshots/).
+# pixels, thesis config, connection loss, 8 avatars; screenshots to docs/screenshots/), and
+# hostile files (a 100 000-node chain, a sparse-accessor bomb, image bombs) loading while the
+# page keeps answering within its memory budget.
 stage "build-web" scripts/build-web.sh
-stage "browser tests" bash -c 'cargo build --release -p kamen-relay -p kamen-tracker && node tests/browser/run.mjs'
+stage "browser tests" bash -c 'cargo build --release -p kamen-relay -p kamen-tracker && node tests/browser/run.mjs && node tests/browser/hardening.mjs'
 # A real GRID clip through the real tracker, relay and animator: jaw follows the mouth, lids close
 # at the labelled blinks, nothing dropped; prints capture → page latency.
 stage "end-to-end" node tests/e2e/run.mjs

@@ -2,13 +2,12 @@
 //! animation frame, draws the panel and publishes the test hook `window.kamen`.
 
 use std::cell::RefCell;
-use std::collections::HashMap;
 use std::rc::Rc;
 use std::sync::Arc;
 
 use glam::Vec3 as GVec3;
 use kamen_avatar::face::Applied;
-use kamen_avatar::{Avatar, Config, Rig, external_uris};
+use kamen_avatar::{Avatar, Config, Rig};
 use kamen_protocol::{Control, Incoming, parse_incoming};
 use three_d::*;
 use wasm_bindgen::JsCast;
@@ -19,6 +18,7 @@ use crate::catalog::CatalogEntry;
 use crate::dom::{self, Input};
 use crate::gpu::GpuAvatar;
 use crate::layout::{self, Subject};
+use crate::loader::{self, AvatarFile};
 use crate::net::Connection;
 use crate::params::{self, AvatarSpec, Background, Feed, PageParams};
 
@@ -198,32 +198,25 @@ fn create_context(
     Ok((context, renderer, antialias))
 }
 
-async fn load_avatar(source: Source) -> Result<(Source, Avatar, Rig), String> {
+async fn load_avatar(source: Source, budget_bytes: u64) -> Result<(Source, Avatar, Rig), String> {
     let label = source.label();
-    let (bytes, base, config_url, optional_config) = match &source {
-        Source::File(file, _) => (dom::file_bytes(file).await?, None, None, false),
+    let (avatar, config_url, optional_config) = match &source {
+        Source::File(file, _) => {
+            let avatar = loader::load(AvatarFile::Dropped(file), &label, budget_bytes).await?;
+            (avatar, None, false)
+        }
         Source::Url(spec) => {
             let is_default = spec.url == params::DEFAULT_AVATAR;
-            let bytes = dom::fetch_bytes(&spec.url).await?;
+            let url = dom::resolve_url(&spec.url, ".");
+            let avatar = loader::load(AvatarFile::Url(&url), &label, budget_bytes).await?;
             let (config, optional) = match spec.config.clone() {
                 Some(c) => (Some(c), false),
                 None if is_default => (Some(params::DEFAULT_CONFIG.to_string()), true),
                 None => (None, false),
             };
-            (bytes, Some(spec.url.clone()), config, optional)
+            (avatar, config, optional)
         }
     };
-    let mut resources = HashMap::new();
-    for uri in external_uris(&bytes).map_err(|e| format!("{label}: {e}"))? {
-        let Some(base) = &base else {
-            return Err(format!(
-                "{label}: refers to the external file `{uri}`; drop a .glb or .vrm instead"
-            ));
-        };
-        let data = dom::fetch_bytes(&dom::resolve_url(&uri, base)).await?;
-        resources.insert(uri, data);
-    }
-    let avatar = Avatar::load(&bytes, &resources).map_err(|e| format!("{label}: {e}"))?;
     let config = match config_url {
         Some(url) => {
             let text = if optional_config {
@@ -345,28 +338,33 @@ impl App {
     /// Replaces the shown avatars and starts loading them.
     fn show(&mut self, sources: Vec<Source>) {
         self.generation += 1;
-        self.slots = sources
-            .iter()
-            .map(|source| Slot {
-                source: source.clone(),
-                avatar: None,
-                error: None,
-                loading: true,
-            })
-            .collect();
-        self.sync_connections();
-        for (slot, source) in sources.into_iter().enumerate() {
-            let loads = self.loads.clone();
-            let generation = self.generation;
-            wasm_bindgen_futures::spawn_local(async move {
-                let result = load_avatar(source).await;
-                loads.borrow_mut().push(Loaded {
-                    slot,
-                    generation,
-                    result,
-                });
-            });
+        self.slots.clear();
+        for source in sources {
+            self.add(source);
         }
+    }
+
+    /// Shows one more avatar beside the others (which stay as they are) and starts loading it.
+    fn add(&mut self, source: Source) {
+        let slot = self.slots.len();
+        self.slots.push(Slot {
+            source: source.clone(),
+            avatar: None,
+            error: None,
+            loading: true,
+        });
+        self.sync_connections();
+        let loads = self.loads.clone();
+        let generation = self.generation;
+        let budget = self.params.load_budget_bytes;
+        wasm_bindgen_futures::spawn_local(async move {
+            let result = load_avatar(source, budget).await;
+            loads.borrow_mut().push(Loaded {
+                slot,
+                generation,
+                result,
+            });
+        });
     }
 
     /// One connection per feed some avatar follows.
@@ -396,11 +394,16 @@ impl App {
                 Ok((mut source, avatar, rig)) => {
                     // The feed may have changed while it loaded: the slot's is the current one.
                     source.set_feed(slot.source.feed().clone());
-                    let mut gpu = GpuAvatar::new(&self.context, avatar, rig);
+                    let label = source.label();
                     slot.source = source;
-                    gpu.timeline.smoothing = self.params.smoothing;
-                    slot.avatar = Some(gpu);
-                    self.relayout = true;
+                    match GpuAvatar::new(&self.context, avatar, rig) {
+                        Ok(mut gpu) => {
+                            gpu.timeline.smoothing = self.params.smoothing;
+                            slot.avatar = Some(gpu);
+                            self.relayout = true;
+                        }
+                        Err(e) => slot.error = Some(format!("{label}: {e}")),
+                    }
                 }
                 Err(e) => {
                     let missing_default = self.params.default_avatar
@@ -422,6 +425,7 @@ impl App {
         self.generation += 1;
         let generation = self.generation;
         let feed = self.params.default_feed();
+        let budget = self.params.load_budget_bytes;
         self.slots = vec![Slot {
             source: Source::Url(AvatarSpec {
                 url: "(first avatar of /api/avatars)".into(),
@@ -448,7 +452,7 @@ impl App {
                     feed,
                     config: first.config(),
                 };
-                load_avatar(Source::Url(spec)).await
+                load_avatar(Source::Url(spec), budget).await
             }
             .await;
             loads.borrow_mut().push(Loaded {
@@ -740,14 +744,11 @@ impl App {
                         feed: self.params.default_feed(),
                         config: entry.config(),
                     };
-                    // Adding shows the current avatars again as they were given (config, dropped
-                    // file, feed and all).
-                    let mut sources: Vec<Source> = Vec::new();
                     if add {
-                        sources.extend(self.slots.iter().map(|s| s.source.clone()));
+                        self.add(Source::Url(spec));
+                    } else {
+                        self.show(vec![Source::Url(spec)]);
                     }
-                    sources.push(Source::Url(spec));
-                    self.show(sources);
                 }
                 Action::Channel(channel) => {
                     let pairs = [("channel".to_string(), channel.clone())];
@@ -785,6 +786,14 @@ impl App {
         if let Some(file) = dropped.into_iter().next() {
             let feed = self.params.default_feed();
             self.show(vec![Source::File(file, feed)]);
+        }
+        for url in requests::take_added() {
+            let spec = AvatarSpec {
+                url,
+                feed: self.params.default_feed(),
+                config: None,
+            };
+            self.add(Source::Url(spec));
         }
         self.take_loads();
         self.resize();
@@ -1088,6 +1097,27 @@ pub mod trace {
                 t.get_or_insert_with(VecDeque::new).drain(..).collect();
             serde_json::Value::Array(entries).to_string()
         })
+    }
+}
+
+/// Avatars a script asks the page to add (`kamenAdd(url)`), as the panel's "add" does.
+mod requests {
+    use std::cell::RefCell;
+
+    use wasm_bindgen::prelude::*;
+
+    thread_local! {
+        static ADDED: RefCell<Vec<String>> = const { RefCell::new(Vec::new()) };
+    }
+
+    /// Shows the avatar at `url` beside the others from the next frame on.
+    #[wasm_bindgen(js_name = kamenAdd)]
+    pub fn add(url: String) {
+        ADDED.with(|a| a.borrow_mut().push(url));
+    }
+
+    pub fn take_added() -> Vec<String> {
+        ADDED.with(|a| std::mem::take(&mut *a.borrow_mut()))
     }
 }
 

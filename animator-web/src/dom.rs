@@ -37,25 +37,6 @@ pub fn js_error(e: JsValue) -> String {
         .unwrap_or_else(|| format!("{e:?}"))
 }
 
-async fn fetch(url: &str) -> Result<web_sys::Response, String> {
-    let response = JsFuture::from(window().fetch_with_str(url))
-        .await
-        .map_err(|e| format!("{url}: {}", js_error(e)))?;
-    let response: web_sys::Response = response.dyn_into().map_err(js_error)?;
-    if !response.ok() {
-        return Err(format!("{url}: HTTP {}", response.status()));
-    }
-    Ok(response)
-}
-
-pub async fn fetch_bytes(url: &str) -> Result<Vec<u8>, String> {
-    let response = fetch(url).await?;
-    let buffer = JsFuture::from(response.array_buffer().map_err(js_error)?)
-        .await
-        .map_err(|e| format!("{url}: {}", js_error(e)))?;
-    Ok(js_sys::Uint8Array::new(&buffer).to_vec())
-}
-
 /// The text at `url`, `None` on 404 (an optional file).
 pub async fn fetch_optional_text(url: &str) -> Result<Option<String>, String> {
     let response = JsFuture::from(window().fetch_with_str(url))
@@ -78,13 +59,6 @@ pub async fn fetch_text(url: &str) -> Result<String, String> {
     fetch_optional_text(url)
         .await?
         .ok_or_else(|| format!("{url}: HTTP 404"))
-}
-
-pub async fn file_bytes(file: &web_sys::File) -> Result<Vec<u8>, String> {
-    let buffer = JsFuture::from(file.array_buffer())
-        .await
-        .map_err(js_error)?;
-    Ok(js_sys::Uint8Array::new(&buffer).to_vec())
 }
 
 /// `relative` resolved against `base` (itself relative to the page).

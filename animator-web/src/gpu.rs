@@ -6,6 +6,7 @@ use kamen_avatar::skeleton::Bounds;
 use kamen_avatar::{Avatar, Morpher, Pose, Rig, Timeline, joint_matrices, world_matrices};
 use three_d::*;
 
+use crate::joints::JointTexture;
 use crate::surface::Surface;
 
 fn v3(v: GVec3) -> Vec3 {
@@ -30,13 +31,19 @@ pub struct SkinnedGeometry {
 struct SkinBuffers {
     joints: VertexBuffer<Vec4>,
     weights: VertexBuffer<Vec4>,
-    /// 4 × joint count, RGBA32F: row j holds the columns of joint j's matrix.
+    /// RGBA32F, 4 texels (the matrix's columns) per joint, laid out by `layout`.
     texture: Texture2D,
-    rows: Vec<[f32; 4]>,
+    layout: JointTexture,
+    texels: Vec<[f32; 4]>,
 }
 
 impl SkinnedGeometry {
-    fn new(context: &Context, prim: &kamen_avatar::model::Primitive, joint_count: usize) -> Self {
+    fn new(
+        context: &Context,
+        prim: &kamen_avatar::model::Primitive,
+        joint_count: usize,
+        layout: JointTexture,
+    ) -> Self {
         let positions: Vec<Vec3> = prim.positions.iter().map(|p| v3(*p)).collect();
         let normals: Vec<Vec3> = prim.normals.iter().map(|n| v3(*n)).collect();
         let uvs: Vec<Vec2> = match &prim.uvs {
@@ -59,15 +66,16 @@ impl SkinnedGeometry {
                 weights: VertexBuffer::new_with_data(context, &weights),
                 texture: Texture2D::new_empty::<[f32; 4]>(
                     context,
-                    4,
-                    joint_count as u32,
+                    layout.width,
+                    layout.height,
                     Interpolation::Nearest,
                     Interpolation::Nearest,
                     None,
                     Wrapping::ClampToEdge,
                     Wrapping::ClampToEdge,
                 ),
-                rows: vec![[0.0; 4]; 4 * joint_count],
+                layout,
+                texels: vec![[0.0; 4]; (layout.width * layout.height) as usize],
             }
         });
         SkinnedGeometry {
@@ -83,15 +91,16 @@ impl SkinnedGeometry {
 
     fn set_joints(&mut self, joints: &[GMat4]) {
         let Some(skin) = &mut self.skin else { return };
-        let n = joints.len();
-        // three-d flips rows on upload: write them bottom-up so row j is joint j.
+        let (width, height) = (skin.layout.width as usize, skin.layout.height as usize);
+        // three-d flips rows on upload: each row is written where it lands upside down.
         for (j, m) in joints.iter().enumerate() {
-            let row = n - 1 - j;
             for c in 0..4 {
-                skin.rows[row * 4 + c] = m.col(c).to_array();
+                let t = skin.layout.texel(j, c);
+                let (row, column) = (t / width, t % width);
+                skin.texels[(height - 1 - row) * width + column] = m.col(c).to_array();
             }
         }
-        skin.texture.fill(&skin.rows);
+        skin.texture.fill(&skin.texels);
     }
 
     fn set_morphed(&mut self, morpher: &Morpher) {
@@ -117,6 +126,7 @@ impl Geometry for SkinnedGeometry {
             program.use_vertex_attribute("joint_indices", &skin.joints);
             program.use_vertex_attribute("joint_weights", &skin.weights);
             program.use_texture("jointTexture", &skin.texture);
+            program.use_uniform("jointsPerRow", skin.layout.joints_per_row as i32);
         }
         program.draw_elements(render_states, viewer.viewport(), &self.indices);
     }
@@ -202,7 +212,11 @@ pub struct GpuAvatar {
 }
 
 impl GpuAvatar {
-    pub fn new(context: &Context, avatar: Avatar, rig: Rig) -> Self {
+    /// Uploads `avatar`; fails when a skin needs more joints than the GPU's textures hold.
+    pub fn new(context: &Context, avatar: Avatar, rig: Rig) -> Result<Self, String> {
+        // SAFETY: a plain query of the current WebGL2 context.
+        let max_texture_size =
+            unsafe { context.get_parameter_i32(context::MAX_TEXTURE_SIZE) }.max(1) as u32;
         let materials = avatar
             .materials
             .iter()
@@ -215,12 +229,13 @@ impl GpuAvatar {
             let joint_count = avatar.nodes[node]
                 .skin
                 .map_or(0, |s| avatar.skins[s].joints.len());
+            let layout = JointTexture::for_joints(joint_count, max_texture_size)?;
             for (pi, prim) in avatar.meshes[mesh].primitives.iter().enumerate() {
                 draws.push(Draw {
                     node,
                     mesh,
                     primitive: pi,
-                    geometry: SkinnedGeometry::new(context, prim, joint_count),
+                    geometry: SkinnedGeometry::new(context, prim, joint_count, layout),
                     material: prim.material.unwrap_or(usize::MAX),
                     morpher: (!prim.targets.is_empty()).then(|| Morpher::new(prim)),
                 });
@@ -245,7 +260,7 @@ impl GpuAvatar {
         driven_targets.dedup();
         let pose = Pose::rest(&avatar);
         let world = world_matrices(&avatar, &pose.rotations, GMat4::IDENTITY);
-        GpuAvatar {
+        Ok(GpuAvatar {
             avatar,
             rig,
             pose,
@@ -258,7 +273,7 @@ impl GpuAvatar {
             fallback_material,
             driven_nodes,
             driven_targets,
-        }
+        })
     }
 
     /// Samples the jitter buffer, poses the avatar, re-blends changed morphs and uploads the

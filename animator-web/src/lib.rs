@@ -3,6 +3,7 @@
 //! the thin browser edge: canvas, events, websocket, GPU buffers, panel and test hook.
 
 pub mod catalog;
+pub mod joints;
 pub mod layout;
 pub mod params;
 
@@ -12,6 +13,8 @@ mod app;
 mod dom;
 #[cfg(target_arch = "wasm32")]
 mod gpu;
+#[cfg(target_arch = "wasm32")]
+mod loader;
 #[cfg(target_arch = "wasm32")]
 mod net;
 #[cfg(target_arch = "wasm32")]
@@ -30,8 +33,9 @@ mod web {
 
     type Frame = Closure<dyn FnMut()>;
 
-    /// Entry point, run by the generated JS when the page loads.
-    #[wasm_bindgen(start)]
+    /// Entry point, called by index.html once the module is ready (not on instantiation: the
+    /// avatar loader worker instantiates the same module and must not start a page).
+    #[wasm_bindgen]
     pub fn start() {
         std::panic::set_hook(Box::new(|info| {
             let message = format!("kamen-animator stopped: {info}");

@@ -172,6 +172,8 @@ pub struct PageParams {
     pub smoothing: bool,
     /// `?antialias=0|1` (MSAA); `None`: on, except on [software renderers](is_software_renderer).
     pub antialias: Option<bool>,
+    /// `?budget=MiB`: the most memory one avatar may take once decoded.
+    pub load_budget_bytes: u64,
     /// Problems with the parameters, shown on the page.
     pub errors: Vec<String>,
 }
@@ -294,6 +296,19 @@ pub fn parse(pairs: &[(String, String)]) -> PageParams {
         }),
         None => Background::Default,
     };
+    let load_budget_bytes = match get("budget").last() {
+        None => kamen_avatar::DEFAULT_BUDGET_BYTES,
+        Some(v) => match v.trim().parse::<u64>() {
+            Ok(mib @ 16..=MAX_BUDGET_MIB) => mib << 20,
+            _ => {
+                errors.push(format!(
+                    "budget `{v}`: expected MiB from 16 to {MAX_BUDGET_MIB} (default {})",
+                    kamen_avatar::DEFAULT_BUDGET_BYTES >> 20
+                ));
+                kamen_avatar::DEFAULT_BUDGET_BYTES
+            }
+        },
+    };
     let flag = |key: &'static str| {
         get(key)
             .last()
@@ -308,9 +323,13 @@ pub fn parse(pairs: &[(String, String)]) -> PageParams {
         gui: flag("gui").unwrap_or(true),
         smoothing: flag("smooth").unwrap_or(true),
         antialias: flag("antialias"),
+        load_budget_bytes,
         errors,
     }
 }
+
+/// The largest `?budget=`: a wasm32 page has 4 GiB of memory in all.
+const MAX_BUDGET_MIB: u64 = 3072;
 
 #[cfg(test)]
 mod tests {
@@ -322,6 +341,20 @@ mod tests {
             .map(|(k, v)| (k.to_string(), v.to_string()))
             .collect();
         parse(&pairs)
+    }
+
+    #[test]
+    fn the_load_budget_is_in_mib_and_bounded() {
+        assert_eq!(p(&[]).load_budget_bytes, 512 << 20);
+        assert_eq!(p(&[("budget", "64")]).load_budget_bytes, 64 << 20);
+        for bad in ["0", "4", "99999", "lots", "-5"] {
+            let page = p(&[("budget", bad)]);
+            assert_eq!(page.load_budget_bytes, 512 << 20, "{bad}");
+            assert!(
+                page.errors[0].starts_with(&format!("budget `{bad}`")),
+                "{bad}"
+            );
+        }
     }
 
     #[test]

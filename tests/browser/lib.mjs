@@ -115,7 +115,10 @@ export async function launchBrowser() {
     headless: true,
     timeout: 30000,
     viewport: { width: 960, height: 600 },
-    args: ['--headless', '--no-sandbox', '--disable-gpu', '--enable-unsafe-swiftshader',
+    // No --disable-gpu: it turns compositing to software, which reads every WebGL frame back
+    // on the page's main thread (70–180 ms a frame here, so the page never answers within
+    // 100 ms). With it on, SwiftShader renders in the GPU process as a real GPU would.
+    args: ['--headless', '--no-sandbox', '--enable-unsafe-swiftshader',
       '--use-angle=swiftshader', '--disable-quic', '--no-first-run',
       '--disable-background-networking', '--disable-component-update', '--disable-sync',
       '--disable-background-timer-throttling', '--disable-renderer-backgrounding',
@@ -132,7 +135,7 @@ export async function launchBrowser() {
     await context.close().catch(() => {});
     removeDir(profile);
   };
-  return { browser, close };
+  return { browser, close, profile };
 }
 
 /** Opens the animator with the given query; returns the page once every avatar settled. */

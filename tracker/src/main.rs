@@ -4,6 +4,7 @@
 mod analysis;
 mod app;
 mod cli;
+mod clock;
 mod config;
 mod control;
 mod error;

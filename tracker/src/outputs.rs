@@ -107,6 +107,7 @@ mod tests {
             face,
             landmarks: None,
             params,
+            clock: None,
         }
     }
 

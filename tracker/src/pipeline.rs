@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use kamen_protocol::RecordedFrame;
 
 use crate::analysis::{Analyzer, Calibration};
+use crate::clock::StrictClock;
 use crate::config::save_profile;
 use crate::control::Control;
 use crate::error::TrackerError;
@@ -76,6 +77,7 @@ impl Pipeline {
                 face: landmarks.is_some(),
                 landmarks,
                 params: analysis.params,
+                clock: frame.clock,
             };
             self.outputs.emit(&record)?;
             let now = Instant::now();
@@ -165,6 +167,7 @@ impl Replay<'_> {
         let start = Instant::now();
         let stop = self.control.stop_flag();
         let mut seq = 0u64;
+        let mut clock = StrictClock::default();
         // Where the current pass starts on the replay's timeline.
         let mut pass_offset = Duration::ZERO;
         loop {
@@ -182,8 +185,9 @@ impl Replay<'_> {
                 if !self.fast {
                     sleep_until(start + pass_offset + rel, &stop);
                 }
-                let t_us = now_us();
+                let (t_us, note) = clock.stamp(now_us());
                 record.t_us = t_us;
+                record.clock = note;
                 record.params.t_us = t_us;
                 record.params.seq = seq;
                 if let Some(id) = &self.source_id {
@@ -252,6 +256,7 @@ impl IdlePlayback<'_> {
         let mut index = 0u64;
         let mut seq = 0u64;
         let mut next = self.generate(frame_time(index));
+        let mut clock = StrictClock::default();
         let start = Instant::now();
         while !over(index) {
             sleep_until(start + frame_time(index), &stop);
@@ -267,13 +272,14 @@ impl IdlePlayback<'_> {
                 next = self.generate(frame_time(index));
             }
             let (params, generated) = next;
-            let t_us = now_us();
+            let (t_us, note) = clock.stamp(now_us());
             let record = RecordedFrame {
                 frame: index,
                 t_us,
                 face: true,
                 landmarks: None,
                 params: params.to_frame(seq, t_us, &self.source_id),
+                clock: note,
             };
             outputs.emit(&record)?;
             seq += 1;

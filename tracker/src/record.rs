@@ -147,6 +147,7 @@ mod tests {
                     .collect()
             }),
             params,
+            clock: None,
         }
     }
 

@@ -9,11 +9,13 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use kamen_protocol::ClockNote;
 use opencv::core::{Mat, MatTraitConst, MatTraitConstManual};
 use opencv::prelude::*;
 use opencv::{imgcodecs, imgproc, videoio};
 
 use crate::cli::SourceSpec;
+use crate::clock::{ContainerClock, StrictClock};
 use crate::error::TrackerError;
 use crate::handoff::Handoff;
 
@@ -33,6 +35,8 @@ pub struct Frame {
     pub bgr: Option<Mat>,
     /// The first frame after a jump (a loop restarted the video): tracking must start afresh.
     pub discontinuity: bool,
+    /// Set when the source's clock could not give `t_us` as it was.
+    pub clock: Option<ClockNote>,
 }
 
 /// An opened source, ready to be read on a capture thread.
@@ -249,7 +253,13 @@ pub struct Capture {
 }
 
 impl Capture {
-    fn frame(&self, bgr: Mat, index: u64, seq: u64, t_us: u64) -> Result<Frame, TrackerError> {
+    fn frame(
+        &self,
+        bgr: Mat,
+        index: u64,
+        seq: u64,
+        (t_us, clock): (u64, Option<ClockNote>),
+    ) -> Result<Frame, TrackerError> {
         let (width, height, rgb) = to_rgb(&bgr)?;
         Ok(Frame {
             index,
@@ -260,6 +270,7 @@ impl Capture {
             rgb,
             bgr: self.keep_bgr.then_some(bgr),
             discontinuity: false,
+            clock,
         })
     }
 
@@ -272,6 +283,7 @@ impl Capture {
     ) -> Result<(), TrackerError> {
         let mut seq = 0u64;
         let mut failures = 0u32;
+        let mut clock = StrictClock::default();
         while !self.stop.load(Ordering::Relaxed) {
             let mut bgr = Mat::default();
             let ok = capture.read(&mut bgr)?;
@@ -288,7 +300,7 @@ impl Capture {
                 continue;
             }
             failures = 0;
-            let frame = self.frame(bgr, seq, seq, t_us)?;
+            let frame = self.frame(bgr, seq, seq, clock.stamp(t_us))?;
             seq += 1;
             if !out.push(frame) {
                 break;
@@ -306,41 +318,31 @@ impl Capture {
         looping: bool,
         out: &Handoff<Frame>,
     ) -> Result<(), TrackerError> {
-        let frame_interval_us = (1e6 / video.fps) as u64;
         let start_us = now_us();
         let start = Instant::now();
         let mut seq = 0u64;
+        let mut stamps = StrictClock::default();
         // Where the current pass starts on the timeline (µs after `start`).
         let mut pass_offset_us = 0u64;
         let mut pass = 0u32;
         loop {
             let mut index = 0u64;
+            let mut container = ContainerClock::new(video.fps);
             let mut last_pos_us = 0u64;
-            // Streams may start at a timestamp above zero: the first frame is time 0.
-            let mut first_pos_us = None;
             while !self.stop.load(Ordering::Relaxed) {
                 let mut bgr = Mat::default();
                 if !video.capture.read(&mut bgr)? || bgr.empty() {
                     break;
                 }
-                let pos_ms = video.capture.get(videoio::CAP_PROP_POS_MSEC)?;
-                // The container's timestamp when it is sane, else the frame rate's.
-                let first = *first_pos_us.get_or_insert(pos_ms * 1e3);
-                let pos_us = if pos_ms.is_finite()
-                    && first.is_finite()
-                    && pos_ms >= 0.0
-                    && (index == 0 || pos_ms * 1e3 - first > last_pos_us as f64)
-                {
-                    (pos_ms * 1e3 - first).max(0.0) as u64
-                } else {
-                    index * frame_interval_us
-                };
+                let (pos_us, container_note) =
+                    container.next(video.capture.get(videoio::CAP_PROP_POS_MSEC)?);
                 last_pos_us = pos_us;
                 let offset_us = pass_offset_us + pos_us;
                 if paced {
                     sleep_until(start + Duration::from_micros(offset_us), &self.stop);
                 }
-                let mut frame = self.frame(bgr, index, seq, start_us + offset_us)?;
+                let (t_us, nudged) = stamps.stamp(start_us + offset_us);
+                let mut frame = self.frame(bgr, index, seq, (t_us, nudged.or(container_note)))?;
                 frame.discontinuity = pass > 0 && index == 0;
                 index += 1;
                 seq += 1;
@@ -358,7 +360,7 @@ impl Capture {
                 break;
             }
             pass += 1;
-            pass_offset_us += last_pos_us + frame_interval_us;
+            pass_offset_us += last_pos_us + container.interval_us();
             video.capture = videoio::VideoCapture::from_file(&video.path, file_backend())?;
         }
         Ok(())
@@ -366,7 +368,7 @@ impl Capture {
 
     /// An image: one frame.
     pub fn image(&self, bgr: Mat, out: &Handoff<Frame>) -> Result<(), TrackerError> {
-        out.push(self.frame(bgr, 0, 0, now_us())?);
+        out.push(self.frame(bgr, 0, 0, (now_us(), None))?);
         Ok(())
     }
 }

@@ -408,6 +408,7 @@ fn ctrl_c_is_prompt_when_the_relay_stopped_reading() {
             face: false,
             landmarks: None,
             params: FaceFrame::new(seq, t_us, "two"),
+            clock: None,
         };
         serde_json::to_string(&frame).unwrap() + "\n"
     };

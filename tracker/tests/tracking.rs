@@ -438,3 +438,73 @@ fn ctrl_c_does_not_wait_for_a_stalled_stream() {
     );
     assert!(stderr.contains("not waiting for it"), "{stderr}");
 }
+
+#[test]
+fn a_clip_whose_container_clock_jumps_back_still_gives_strictly_increasing_times() {
+    // Three MPEG-TS pieces of a GRID clip, concatenated as a broken stream would be: frames
+    // 0–19 at their own times, 20–39 a second ahead, then the clock restarts near zero.
+    let clip = clip();
+    let dir = tempfile::tempdir().unwrap();
+    let piece = |name: &str, args: &[&str]| {
+        let path = dir.path().join(name);
+        let status = Command::new("ffmpeg")
+            .args(["-loglevel", "error", "-y"])
+            .args(args)
+            .args(["-an", "-c:v", "mpeg2video", "-q:v", "3", "-f", "mpegts"])
+            .arg(&path)
+            .status()
+            .expect("ffmpeg runs");
+        assert!(status.success(), "ffmpeg {args:?}");
+        std::fs::read(path).unwrap()
+    };
+    let input = clip.path.to_str().unwrap();
+    let mut stream = piece("a.ts", &["-i", input, "-frames:v", "20"]);
+    stream.extend(piece(
+        "b.ts",
+        &[
+            "-ss",
+            "0.8",
+            "-i",
+            input,
+            "-frames:v",
+            "20",
+            "-output_ts_offset",
+            "1.2",
+        ],
+    ));
+    stream.extend(piece("c.ts", &["-ss", "1.6", "-i", input]));
+    let broken = dir.path().join("broken.ts");
+    std::fs::write(&broken, stream).unwrap();
+
+    let output = succeeds(tracker().arg(&broken).args([
+        "--no-preview",
+        "--no-publish",
+        "--fast",
+        "--jsonl",
+        "-",
+    ]));
+    let frames = recorded_lines(&output.stdout);
+    assert!(frames.len() >= 60, "{} frames", frames.len());
+    for pair in frames.windows(2) {
+        assert!(
+            pair[1].t_us > pair[0].t_us,
+            "frame {} at {} µs after frame {} at {} µs",
+            pair[1].frame,
+            pair[1].t_us,
+            pair[0].frame,
+            pair[0].t_us
+        );
+        assert_eq!(pair[1].t_us, pair[1].params.t_us);
+    }
+    // The container's clock while it increases, the frame rate's (said so) once it goes back.
+    let noted: Vec<u64> = frames
+        .iter()
+        .filter(|f| f.clock == Some(kamen_protocol::ClockNote::FrameRate))
+        .map(|f| f.frame)
+        .collect();
+    assert_eq!(noted.first(), Some(&40), "{noted:?}");
+    assert!(frames[..40].iter().all(|f| f.clock.is_none()));
+    let jump = frames[20].t_us - frames[19].t_us;
+    assert!(jump > 400_000, "the container's own gap is kept: {jump} µs");
+    assert_eq!(frames[40].t_us - frames[39].t_us, 40_000);
+}

@@ -1,5 +1,6 @@
 // kamen's avatar vertex shader: linear blend skinning with joint matrices read from a float
-// texture (4 texels per joint, one joint per row), over CPU-morphed positions and normals.
+// texture (4 texels per joint, jointsPerRow joints per row), over CPU-morphed positions and
+// normals.
 // Outputs what three-d's materials read (pos, nor, uvs, col).
 uniform mat4 viewProjection;
 uniform mat4 modelMatrix;
@@ -12,14 +13,16 @@ in vec2 uv_coordinates;
 in vec4 joint_indices;
 in vec4 joint_weights;
 uniform sampler2D jointTexture;
+uniform int jointsPerRow;
 
 mat4 jointMatrix(float index) {
-    int row = int(index + 0.5);
+    int joint = int(index + 0.5);
+    ivec2 at = ivec2((joint % jointsPerRow) * 4, joint / jointsPerRow);
     return mat4(
-        texelFetch(jointTexture, ivec2(0, row), 0),
-        texelFetch(jointTexture, ivec2(1, row), 0),
-        texelFetch(jointTexture, ivec2(2, row), 0),
-        texelFetch(jointTexture, ivec2(3, row), 0));
+        texelFetch(jointTexture, at, 0),
+        texelFetch(jointTexture, at + ivec2(1, 0), 0),
+        texelFetch(jointTexture, at + ivec2(2, 0), 0),
+        texelFetch(jointTexture, at + ivec2(3, 0), 0));
 }
 #endif
 

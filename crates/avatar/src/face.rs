@@ -322,10 +322,15 @@ pub struct Timeline {
     /// Interpolate (default); off: every sample is the newest frame.
     pub smoothing: bool,
     last: Option<Applied>,
+    /// The `source` of the frames on the timeline.
+    source: String,
 }
 
 const OFFSET_WINDOW: usize = 90;
 const MAX_DELAY_US: f64 = 100_000.0;
+/// A pause in the sender's clock after which the timeline starts afresh (no interpolation
+/// across it, the clocks mapped again).
+const LONG_GAP_US: u64 = 2_000_000;
 
 impl Default for Timeline {
     fn default() -> Self {
@@ -336,6 +341,7 @@ impl Default for Timeline {
             face: Face::default(),
             smoothing: true,
             last: None,
+            source: String::new(),
         }
     }
 }
@@ -343,12 +349,12 @@ impl Default for Timeline {
 impl Timeline {
     /// Adds a received frame; `now_us` is the local receive time.
     pub fn push(&mut self, frame: &FaceFrame, now_us: u64) {
-        // A late frame changes nothing, not even the newest face.
-        if !self.admit(frame.t_us) {
+        // A late or repeated frame changes nothing, not even the newest face.
+        let Some(t_us) = self.admit(frame.t_us, frame.seq, &frame.source) else {
             return;
-        }
+        };
         self.face.update(frame);
-        self.store(frame.t_us, frame.seq, now_us);
+        self.store(t_us, frame.seq, now_us);
     }
 
     /// The face as of the newest received frame (what the pose converges to).
@@ -358,37 +364,40 @@ impl Timeline {
 
     /// Adds a thesis message (no timestamp: its arrival time stands for the capture time).
     pub fn push_thesis(&mut self, legacy: &Legacy, seq: u64, now_us: u64) {
-        // Arrival times have millisecond resolution: messages within one stay in order.
-        let t_us = self
-            .frames
-            .back()
-            .map_or(now_us, |newest| now_us.max(newest.t_us + 1));
-        self.admit(t_us);
+        let Some(t_us) = self.admit(now_us, seq, "") else {
+            return;
+        };
         self.face.legacy = *legacy;
         self.face.has_legacy = true;
         self.store(t_us, seq, now_us);
     }
 
-    /// Whether a frame captured at `t_us` goes on the timeline: a newer one does, a repeated
-    /// or far older one restarts it (a restarted source), a slightly older one is late.
-    fn admit(&mut self, t_us: u64) -> bool {
-        let Some(newest) = self.frames.back() else {
-            return true;
-        };
-        if t_us > newest.t_us {
-            let dt = (t_us - newest.t_us) as f64;
-            self.interval_us = Some(match self.interval_us {
-                Some(i) => i + (dt.min(MAX_DELAY_US) - i) * 0.1,
-                None => dt.min(MAX_DELAY_US),
-            });
-            return true;
-        }
-        if t_us + 1_000_000 < newest.t_us || t_us == newest.t_us {
+    /// Where a frame (`seq` from `source`, captured at `t_us`) goes on the timeline, if it
+    /// does. The timeline starts afresh only for a restarted sender — a `seq` that goes back,
+    /// another `source` — or after a long pause; then a newer `seq` is the newest frame (at
+    /// least 1 µs after the previous one, for clocks that repeat), a repeated `seq` or one
+    /// captured before the newest frame is ignored.
+    fn admit(&mut self, t_us: u64, seq: u64, source: &str) -> Option<u64> {
+        let restarted = self.frames.back().is_none_or(|newest| {
+            seq < newest.seq || source != self.source || t_us > newest.t_us + LONG_GAP_US
+        });
+        if restarted {
             self.frames.clear();
             self.offsets.clear();
-            return true;
+            source.clone_into(&mut self.source);
+            return Some(t_us);
         }
-        false
+        let newest = self.frames.back().expect("not restarted: a newest frame");
+        if seq == newest.seq || t_us < newest.t_us {
+            return None;
+        }
+        let t_us = t_us.max(newest.t_us + 1);
+        let dt = (t_us - newest.t_us) as f64;
+        self.interval_us = Some(match self.interval_us {
+            Some(i) => i + (dt.min(MAX_DELAY_US) - i) * 0.1,
+            None => dt.min(MAX_DELAY_US),
+        });
+        Some(t_us)
     }
 
     fn store(&mut self, t_us: u64, seq: u64, now_us: u64) {

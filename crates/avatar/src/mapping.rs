@@ -170,6 +170,16 @@ pub enum Role {
 }
 
 impl Role {
+    const ALL: [Role; 7] = [
+        Role::Head,
+        Role::Neck,
+        Role::Jaw,
+        Role::LeftEye,
+        Role::RightEye,
+        Role::LeftEyelid,
+        Role::RightEyelid,
+    ];
+
     fn vrm_name(self) -> Option<&'static str> {
         Some(match self {
             Role::Head => "head",
@@ -241,20 +251,25 @@ impl Role {
 /// Bone name without rig prefixes, lower case, letters and digits only:
 /// `mixamorig:Head`, `Bip001 Head`, `J_Bip_C_Head` → `head`.
 pub fn normalize_bone_name(name: &str) -> String {
+    let mut out = String::new();
+    normalize_bone_name_into(name, &mut out);
+    out
+}
+
+/// [`normalize_bone_name`] into a reused buffer.
+fn normalize_bone_name_into(name: &str, out: &mut String) {
+    out.clear();
     let tail = name.rsplit([':', '|']).next().unwrap_or(name);
-    let mut s: String = tail
-        .chars()
-        .filter(char::is_ascii_alphanumeric)
-        .collect::<String>()
-        .to_ascii_lowercase();
+    out.extend(
+        tail.chars()
+            .filter(char::is_ascii_alphanumeric)
+            .map(|c| c.to_ascii_lowercase()),
+    );
     for prefix in ["mixamorig", "bip001", "bip01", "jbipc", "cc_base_", "def"] {
-        if let Some(rest) = s.strip_prefix(prefix)
-            && !rest.is_empty()
-        {
-            s = rest.to_string();
+        if out.len() > prefix.len() && out.starts_with(prefix) {
+            out.drain(..prefix.len());
         }
     }
-    s
 }
 
 /// Morph target name without its group prefix and VALID's `_h` suffix, lower case, letters
@@ -270,26 +285,48 @@ pub fn normalize_morph_name(name: &str) -> String {
 
 /// The node a role names: VRM humanoid first, then common bone names (skin joints preferred).
 pub fn find_bone(avatar: &Avatar, role: Role) -> Option<usize> {
-    if let Some(vrm) = role.vrm_name()
-        && let Some(&n) = avatar.humanoid.get(vrm)
-    {
-        return Some(n);
-    }
-    let names = role.names();
-    let matches: Vec<usize> = (0..avatar.nodes.len())
-        .filter(|&n| names.contains(&normalize_bone_name(&avatar.nodes[n].name).as_str()))
-        .collect();
-    if matches.len() > 1 {
-        // Several candidates: prefer a skin joint (one pass over the joints, however many).
+    BoneFinder::new(avatar).find(avatar, role)
+}
+
+/// The nodes whose names match each [`Role`], found in one pass over the names: a file may
+/// hold 100 000 nodes, and each is normalized once, not once per role.
+pub struct BoneFinder {
+    matches: [Vec<usize>; Role::ALL.len()],
+    is_joint: Vec<bool>,
+}
+
+impl BoneFinder {
+    pub fn new(avatar: &Avatar) -> BoneFinder {
+        let mut matches: [Vec<usize>; Role::ALL.len()] = Default::default();
+        let mut name = String::new();
+        for (n, node) in avatar.nodes.iter().enumerate() {
+            normalize_bone_name_into(&node.name, &mut name);
+            for (found, role) in matches.iter_mut().zip(Role::ALL) {
+                if role.names().contains(&name.as_str()) {
+                    found.push(n);
+                }
+            }
+        }
         let mut is_joint = vec![false; avatar.nodes.len()];
         for &j in avatar.skins.iter().flat_map(|s| &s.joints) {
             is_joint[j] = true;
         }
-        if let Some(&n) = matches.iter().find(|&&n| is_joint[n]) {
+        BoneFinder { matches, is_joint }
+    }
+
+    pub fn find(&self, avatar: &Avatar, role: Role) -> Option<usize> {
+        if let Some(vrm) = role.vrm_name()
+            && let Some(&n) = avatar.humanoid.get(vrm)
+        {
             return Some(n);
         }
+        let matches = &self.matches[role as usize];
+        matches
+            .iter()
+            .copied()
+            .find(|&n| self.is_joint[n])
+            .or(matches.first().copied())
     }
-    matches.first().copied()
 }
 
 /// What kamen's own parameters give for an ARKit shape when a frame has no `shapes` entry.
@@ -422,12 +459,13 @@ fn node_named(avatar: &Avatar, name: &str) -> Option<usize> {
 impl Rig {
     /// The mapping for an avatar: from its config, or the defaults when `config` is `None`.
     pub fn new(avatar: &Avatar, config: Option<&Config>) -> Result<Rig, ConfigError> {
+        let bones = BoneFinder::new(avatar);
         let mut rig = match config {
             Some(Config::Kamen(k)) => Self::from_kamen(avatar, k)?,
             Some(Config::Thesis(t)) => Self::from_thesis(avatar, t)?,
-            None => Self::defaults(avatar),
+            None => Self::defaults(avatar, &bones),
         };
-        rig.head = rig.head.or_else(|| find_bone(avatar, Role::Head));
+        rig.head = rig.head.or_else(|| bones.find(avatar, Role::Head));
         let mut driven: Vec<(usize, usize)> = rig
             .morphs
             .iter()
@@ -645,7 +683,7 @@ impl Rig {
     /// follow the gaze, morphs follow VRM expressions or known target names. Per face feature
     /// (mouth opening, each eyelid, a VRM's gaze) the morph targets win: the jaw, eyelid and
     /// eye bones are driven only when no morph follows the same value.
-    fn defaults(avatar: &Avatar) -> Rig {
+    fn defaults(avatar: &Avatar, bones: &BoneFinder) -> Rig {
         use Param::*;
         let mut rig = Rig::empty();
         let rest = Pose::rest(avatar);
@@ -666,8 +704,8 @@ impl Rig {
                 },
             });
         };
-        let head = find_bone(avatar, Role::Head);
-        let neck = find_bone(avatar, Role::Neck).filter(|&n| Some(n) != head);
+        let head = bones.find(avatar, Role::Head);
+        let neck = bones.find(avatar, Role::Neck).filter(|&n| Some(n) != head);
         let head_turn = |share: f32| {
             vec![
                 (Vec3::Y, Input::param(HeadYaw), share),
@@ -686,7 +724,7 @@ impl Rig {
 
         // Morphs: VRM expressions when the avatar has them, else target names.
         let vrm_expressions = avatar.format != Format::Gltf && !avatar.expressions.is_empty();
-        let jaw = find_bone(avatar, Role::Jaw);
+        let jaw = bones.find(avatar, Role::Jaw);
         let has_open = jaw.is_some()
             || avatar.expressions.is_empty()
                 && avatar
@@ -732,7 +770,7 @@ impl Rig {
                 shape: None,
                 terms: vec![(x.clone(), 1.0), (y.clone(), 1.0)],
             };
-            if let Some(e) = find_bone(avatar, role)
+            if let Some(e) = bones.find(avatar, role)
                 && !(vrm_expressions && morphs.iter().any(|m| m.input.shares_value(&gaze)))
             {
                 model(
@@ -751,12 +789,12 @@ impl Rig {
         let features = [
             (jaw, Input::shape_or("jawOpen", &[(MouthOpen, 1.0)]), 0.3),
             (
-                find_bone(avatar, Role::LeftEyelid),
+                bones.find(avatar, Role::LeftEyelid),
                 Input::shape_or("eyeBlinkLeft", &[(BlinkL, 1.0)]),
                 0.6,
             ),
             (
-                find_bone(avatar, Role::RightEyelid),
+                bones.find(avatar, Role::RightEyelid),
                 Input::shape_or("eyeBlinkRight", &[(BlinkR, 1.0)]),
                 0.6,
             ),

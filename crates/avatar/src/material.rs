@@ -119,24 +119,25 @@ impl<'a> MaterialReader<'a> {
                 &resolved
             }
         };
-        let fail = |e: image::ImageError| LoadError::Image(format!("{what}: {e}"));
-        let reader = || {
-            image::ImageReader::new(std::io::Cursor::new(bytes))
-                .with_guessed_format()
-                .map_err(|e| LoadError::Image(format!("{what}: {e}")))
-        };
+        let fail = |e: String| LoadError::Image(format!("{what}: {e}"));
         // The header says how big the pixels are: charged (with the GPU's copy) before any
         // decoding, and the decoder may not allocate more than that.
-        let (width, height) = reader()?.into_dimensions().map_err(fail)?;
-        let pixels = u64::from(width) * u64::from(height) * 4;
+        let size = imagesize::blob_size(bytes).map_err(|e| fail(e.to_string()))?;
+        let (width, height) = (size.width as u64, size.height as u64);
+        let pixels = width.saturating_mul(height).saturating_mul(4);
         budget.charge(pixels.saturating_mul(2), || {
             format!("{what} ({width}×{height} pixels, decoded and on the GPU)")
         })?;
         let mut limits = image::Limits::default();
         limits.max_alloc = Some(pixels.saturating_mul(2).max(1 << 20));
-        let mut decoder = reader()?;
+        let mut decoder = image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| fail(e.to_string()))?;
         decoder.limits(limits);
-        let decoded = decoder.decode().map_err(fail)?.to_rgba8();
+        let decoded = decoder
+            .decode()
+            .map_err(|e| fail(e.to_string()))?
+            .to_rgba8();
         Ok(Image {
             width: decoded.width(),
             height: decoded.height(),

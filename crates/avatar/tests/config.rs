@@ -292,3 +292,56 @@ fn thesis_messages_within_one_millisecond_keep_the_buffer() {
     let f = timeline.sample(1_096_000).unwrap();
     assert!((f.legacy.gap - 0.15).abs() < 0.01, "{}", f.legacy.gap);
 }
+
+#[test]
+fn the_timeline_restarts_only_for_a_restarted_sender_or_a_long_pause() {
+    let push_all = |timeline: &mut Timeline, frames: &[FaceFrame]| {
+        for f in frames {
+            timeline.push(f, f.t_us + 2_000);
+        }
+    };
+    let steady: Vec<FaceFrame> = (0..5u64)
+        .map(|i| frame(i, 1_000_000 + i * 40_000, i as f32 / 10.0))
+        .collect();
+    // A clock that repeats (same t_us, next seq): the frame is the newest, the buffer stays.
+    let mut timeline = Timeline::default();
+    push_all(&mut timeline, &steady);
+    timeline.push(&frame(5, 1_160_000, 0.9), 1_170_000);
+    assert!((timeline.newest().mouth.open - 0.9).abs() < 1e-6);
+    // Half a frame before the newest: still between the earlier frames (a restarted timeline
+    // would hold the newest frame alone, 0.9).
+    let f = timeline.sample(1_142_000).unwrap();
+    assert!(
+        f.mouth.open > 0.2 && f.mouth.open < 0.4,
+        "interpolated, not restarted: {}",
+        f.mouth.open
+    );
+    // A repeated seq changes nothing.
+    timeline.push(&frame(5, 1_200_000, 0.1), 1_210_000);
+    assert!((timeline.newest().mouth.open - 0.9).abs() < 1e-6);
+
+    // The sender restarted (seq back to 0), another source, a pause over 2 s: a fresh start,
+    // the newest frame alone on the timeline.
+    let restarts = [
+        frame(0, 1_200_000, 0.7),
+        {
+            let mut f = frame(7, 1_200_000, 0.7);
+            f.source = "another".into();
+            f
+        },
+        frame(7, 4_000_000, 0.7),
+    ];
+    for restart in restarts {
+        let mut timeline = Timeline::default();
+        push_all(&mut timeline, &steady);
+        timeline.push(&restart, restart.t_us + 2_000);
+        let f = timeline.sample(restart.t_us + 2_000 - 20_000).unwrap();
+        assert!(
+            (f.mouth.open - 0.7).abs() < 1e-6,
+            "{} {}: {}",
+            restart.seq,
+            restart.source,
+            f.mouth.open
+        );
+    }
+}

@@ -204,10 +204,25 @@ fn recorded_frames_round_trip() {
         face: true,
         landmarks: Some(vec![[1.5, 2.5, -0.5]; 478]),
         params: params.clone(),
+        clock: None,
     };
     let text = serde_json::to_string(&line).unwrap();
+    assert!(
+        !text.contains("clock"),
+        "a usable clock is not mentioned: {text}"
+    );
     let back: RecordedFrame = serde_json::from_str(&text).unwrap();
     assert_eq!(back, line);
+    let stalled = RecordedFrame {
+        clock: Some(kamen_protocol::ClockNote::FrameRate),
+        ..line.clone()
+    };
+    let text = serde_json::to_string(&stalled).unwrap();
+    assert!(text.contains(r#""clock":"frame_rate""#), "{text}");
+    assert_eq!(
+        serde_json::from_str::<RecordedFrame>(&text).unwrap(),
+        stalled
+    );
     let none = RecordedFrame {
         landmarks: None,
         face: false,

@@ -1,0 +1,136 @@
+//! Avatars are fetched and decoded in a Web Worker that runs this same wasm module
+//! (www/loader.js): fetching, parsing and checking a large or hostile file — a 100 000-node
+//! hierarchy, gigabytes of declared accessors, image bombs — never blocks the page, which keeps
+//! drawing and answering meanwhile. The worker sends the decoded avatar back as bytes
+//! ([`Avatar::to_bytes`]) and is then dropped, giving all its memory back.
+
+use std::cell::RefCell;
+use std::collections::HashMap;
+
+use js_sys::{Array, Object, Reflect, Uint8Array};
+use kamen_avatar::{Avatar, LoadOptions};
+use wasm_bindgen::JsCast;
+use wasm_bindgen::prelude::*;
+use web_sys::{MessageEvent, Worker, WorkerOptions, WorkerType};
+
+use crate::dom::js_error;
+
+thread_local! {
+    /// The last panic of the decoder, for the worker to report after the trap.
+    static PANIC: RefCell<String> = const { RefCell::new(String::new()) };
+}
+
+/// The external files (buffers, images) a `.gltf` names; run by the worker before it fetches
+/// them.
+#[wasm_bindgen]
+pub fn avatar_external_uris(bytes: &[u8]) -> Result<Vec<String>, JsError> {
+    kamen_avatar::external_uris(bytes).map_err(|e| JsError::new(&e.to_string()))
+}
+
+/// Decodes an avatar file (with its external files, `names[i]` → `files[i]`) within
+/// `budget_bytes`; what the worker runs.
+#[wasm_bindgen]
+pub fn decode_avatar(
+    bytes: &[u8],
+    names: Vec<String>,
+    files: Array,
+    budget_bytes: f64,
+) -> Result<Vec<u8>, JsError> {
+    std::panic::set_hook(Box::new(|info| {
+        PANIC.with(|p| *p.borrow_mut() = info.to_string());
+    }));
+    let resources: HashMap<String, Vec<u8>> = names
+        .into_iter()
+        .zip(files.iter())
+        .map(|(name, file)| (name, Uint8Array::new(&file).to_vec()))
+        .collect();
+    let options = LoadOptions {
+        budget_bytes: budget_bytes as u64,
+    };
+    Avatar::load_with(bytes, &resources, &options)
+        .map(|avatar| avatar.to_bytes())
+        .map_err(|e| JsError::new(&e.to_string()))
+}
+
+/// What the decoder panicked with (empty if it did not).
+#[wasm_bindgen]
+pub fn decoder_panic() -> String {
+    PANIC.with(|p| p.borrow().clone())
+}
+
+/// Where the worker reads the avatar from.
+pub enum AvatarFile<'a> {
+    /// An absolute URL (external files are resolved against it).
+    Url(&'a str),
+    /// A file dropped on the page.
+    Dropped(&'a web_sys::File),
+}
+
+/// The compiled module and the worker script, as the page's index.html publishes them.
+fn worker_setup() -> Result<(JsValue, String), String> {
+    let global = js_sys::global();
+    let module = Reflect::get(&global, &"kamenModule".into()).unwrap_or(JsValue::UNDEFINED);
+    let script = Reflect::get(&global, &"kamenLoaderUrl".into())
+        .ok()
+        .and_then(|s| s.as_string());
+    match script {
+        Some(script) if module.is_instance_of::<js_sys::WebAssembly::Module>() => {
+            Ok((module, script))
+        }
+        _ => Err(
+            "the avatar loader needs kamen-animator's own index.html (it starts the loader worker)"
+                .into(),
+        ),
+    }
+}
+
+/// Fetches (or reads) and decodes an avatar off the page's thread. `label` names it in errors.
+pub async fn load(file: AvatarFile<'_>, label: &str, budget_bytes: u64) -> Result<Avatar, String> {
+    let (module, script) = worker_setup()?;
+    let options = WorkerOptions::new();
+    options.set_type(WorkerType::Module);
+    let worker = Worker::new_with_options(&script, &options).map_err(js_error)?;
+    let message = Object::new();
+    let set = |key: &str, value: &JsValue| Reflect::set(&message, &key.into(), value);
+    set("module", &module).map_err(js_error)?;
+    match file {
+        AvatarFile::Url(url) => set("url", &url.into()),
+        AvatarFile::Dropped(file) => set("file", file),
+    }
+    .map_err(js_error)?;
+    set("label", &label.into()).map_err(js_error)?;
+    set("budget", &(budget_bytes as f64).into()).map_err(js_error)?;
+
+    // The worker answers once: with the avatar's bytes or an error line. The handlers live
+    // until then (the executor runs at once, inside Promise::new).
+    let mut handlers = Vec::new();
+    let answer = js_sys::Promise::new(&mut |resolve, reject| {
+        let on_message = Closure::<dyn FnMut(JsValue)>::new(move |event: JsValue| {
+            let data = event.unchecked_into::<MessageEvent>().data();
+            let _ = resolve.call1(&JsValue::UNDEFINED, &data);
+        });
+        let on_error = Closure::<dyn FnMut(JsValue)>::new(move |event: JsValue| {
+            let text = Reflect::get(&event, &"message".into())
+                .ok()
+                .and_then(|m| m.as_string())
+                .unwrap_or_else(|| "the avatar loader stopped".into());
+            let _ = reject.call1(&JsValue::UNDEFINED, &text.into());
+        });
+        worker.set_onmessage(Some(on_message.as_ref().unchecked_ref()));
+        worker.set_onerror(Some(on_error.as_ref().unchecked_ref()));
+        handlers.extend([on_message, on_error]);
+    });
+    worker.post_message(&message).map_err(js_error)?;
+    let reply = wasm_bindgen_futures::JsFuture::from(answer).await;
+    worker.terminate();
+    drop(handlers);
+    let reply = reply.map_err(js_error)?;
+    if let Some(error) = Reflect::get(&reply, &"error".into())
+        .ok()
+        .and_then(|e| e.as_string())
+    {
+        return Err(error);
+    }
+    let avatar = Reflect::get(&reply, &"avatar".into()).map_err(js_error)?;
+    Avatar::from_bytes(&Uint8Array::new(&avatar).to_vec()).map_err(|e| format!("{label}: {e}"))
+}
