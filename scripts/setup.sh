@@ -18,6 +18,8 @@ die() { printf '[setup] error: %s\n' "$*" >&2; exit 1; }
 
 # --- Debian packages -------------------------------------------------------------------------
 apt_packages=(pkg-config clang libclang-dev libopencv-dev ffmpeg unzip)
+# npm installs the page's compressed-glTF decoders (and the tests' packages).
+command -v npm >/dev/null || apt_packages+=(nodejs npm)
 ((want_test)) && apt_packages+=(chromium xvfb xauth assimp-testmodels fonts-dejavu-core)
 missing=()
 for pkg in "${apt_packages[@]}"; do
@@ -105,6 +107,16 @@ if [[ "$(wasm-bindgen --version 2>/dev/null)" != "wasm-bindgen $bindgen_version"
     step "building wasm-bindgen-cli $bindgen_version (once; about 2 minutes)"
     # A debug build compiles in half the time and is fast enough for one .wasm file.
     cargo install --quiet --debug wasm-bindgen-cli --version "$bindgen_version"
+fi
+
+# --- the page's compressed-glTF decoders (npm, from the committed lock file) ----------------
+# meshoptimizer's and Draco's official decoders are served with the page (scripts/build-web.sh
+# copies them); the same lock-checksum rule as the test packages below.
+decoders_sha=$(sha256sum animator-web/decoders/package-lock.json | cut -d' ' -f1)
+if [[ "$(cat animator-web/decoders/node_modules/.kamen-lock.sha256 2>/dev/null)" != "$decoders_sha" ]]; then
+    step "installing the page's compressed-glTF decoders (npm: meshoptimizer, draco3dgltf)"
+    (cd animator-web/decoders && npm ci --silent --no-audit --no-fund)
+    echo "$decoders_sha" > animator-web/decoders/node_modules/.kamen-lock.sha256
 fi
 
 if ((want_test)); then

@@ -35,6 +35,11 @@ stage "cargo test" cargo test --workspace --release
 # page keeps answering within its memory budget.
 stage "build-web" scripts/build-web.sh
 stage "browser tests" bash -c 'cargo build --release -p kamen-relay -p kamen-tracker && node tests/browser/run.mjs && node tests/browser/hardening.mjs'
+# VRM against @pixiv/three-vrm in the same Chromium: kamen.vrm drawn by both from one snapshot
+# (neutral, expressions, head turned: mean colour difference ≤ 8/255, outlines in the same
+# places; images to docs/screenshots/vrm-*), springs swinging and settling in the page, and
+# compressed glTF decoded by the page (meshopt twins, a Draco copy, a corrupt buffer's line).
+stage "VRM browser tests" node tests/browser/vrm.mjs
 # A real GRID clip through the real tracker, relay and animator: jaw follows the mouth, lids close
 # at the labelled blinks, nothing dropped; prints capture → page latency.
 stage "end-to-end" node tests/e2e/run.mjs

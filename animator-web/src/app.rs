@@ -396,7 +396,7 @@ impl App {
                     source.set_feed(slot.source.feed().clone());
                     let label = source.label();
                     slot.source = source;
-                    match GpuAvatar::new(&self.context, avatar, rig) {
+                    match GpuAvatar::new(&self.context, avatar, rig, self.params.vrm_rendering) {
                         Ok(mut gpu) => {
                             gpu.timeline.smoothing = self.params.smoothing;
                             slot.avatar = Some(gpu);
@@ -857,13 +857,17 @@ impl App {
             vec3(0.4, -0.3, 1.0),
         );
         let lights: [&dyn Light; 3] = [&ambient, &front, &back];
+        let scene_lights = crate::mtoon::SceneLights::of(&ambient, &[&front, &back]);
+        if crate::snapshot::enabled() {
+            crate::snapshot::record(self.snapshot(&scene_lights).to_string());
+        }
         let screen = RenderTarget::screen(&self.context, viewport.width, viewport.height);
         screen.clear(ClearState::color_and_depth(0.0, 0.0, 0.0, 0.0, 1.0));
         let camera = &self.camera;
         let slots = &self.slots;
         let _ = screen.write::<RendererError>(|| {
             for a in slots.iter().filter_map(|s| s.avatar.as_ref()) {
-                a.render(camera, &lights);
+                a.render(camera, &lights, &scene_lights);
             }
             Ok(())
         });
@@ -985,6 +989,20 @@ impl App {
                     set(&morphs, name, a.pose.weights[mesh][target].into());
                 }
                 set(&o, "morphs", morphs.into());
+                if let Some(weights) = a.expression_weights() {
+                    let expressions = js_sys::Object::new();
+                    for (name, w) in weights {
+                        set(&expressions, name, w.into());
+                    }
+                    set(&o, "expressions", expressions.into());
+                }
+                set(
+                    &o,
+                    "gaze",
+                    a.gaze().map_or(JsValue::NULL, |[yaw, pitch]| {
+                        js_sys::Array::of2(&yaw.into(), &pitch.into()).into()
+                    }),
+                );
                 set(&o, "format", a.avatar.format_label().into());
                 set(
                     &o,
@@ -1010,6 +1028,38 @@ impl App {
         }
         set(&hook, "avatars", avatars.into());
         let _ = js_sys::Reflect::set(&dom::window(), &"kamen".into(), &hook);
+    }
+
+    /// This frame's avatars, camera and lights (see [`crate::snapshot`]).
+    fn snapshot(&self, lights: &crate::mtoon::SceneLights) -> serde_json::Value {
+        let matrix = |m: Mat4| -> Vec<f32> {
+            let c: [[f32; 4]; 4] = m.into();
+            c.iter().flatten().copied().collect()
+        };
+        let p = self.camera.position();
+        let avatars: Vec<serde_json::Value> = self
+            .slots
+            .iter()
+            .filter_map(|s| Some((s.source.label(), s.avatar.as_ref()?)))
+            .map(|(url, a)| {
+                let mut v = a.snapshot();
+                v["url"] = url.into();
+                v
+            })
+            .collect();
+        serde_json::json!({
+            "avatars": avatars,
+            "camera": {
+                "view": matrix(self.camera.view()),
+                "projection": matrix(self.camera.projection()),
+                "position": [p.x, p.y, p.z],
+                "viewport": [self.canvas.width(), self.canvas.height()],
+            },
+            "lights": {
+                "ambient": lights.ambient,
+                "directional": lights.directional.iter().map(|(d, c)| serde_json::json!({"towards": d.to_array(), "color": c})).collect::<Vec<_>>(),
+            },
+        })
     }
 
     /// The head's square on the page, CSS pixels `[x, y, width, height]`.

@@ -3,10 +3,12 @@
 
 use glam::{Mat4 as GMat4, Vec3 as GVec3};
 use kamen_avatar::skeleton::Bounds;
+use kamen_avatar::spring::SpringState;
 use kamen_avatar::{Avatar, Morpher, Pose, Rig, Timeline, joint_matrices, world_matrices};
 use three_d::*;
 
 use crate::joints::JointTexture;
+use crate::mtoon::{MToonSurface, MToonTextures, Outlined, SceneLights};
 use crate::surface::Surface;
 
 fn v3(v: GVec3) -> Vec3 {
@@ -206,6 +208,12 @@ pub struct GpuAvatar {
     draws: Vec<Draw>,
     materials: Vec<Surface>,
     fallback_material: Surface,
+    /// VRM materials drawn with MToon (by material index), and their textures.
+    mtoon: Vec<Option<MToonSurface>>,
+    mtoon_textures: MToonTextures,
+    /// The VRM's spring bones, simulated at their own fixed step.
+    springs: Option<SpringState>,
+    last_update_us: Option<u64>,
     /// Nodes and morph targets the mapping drives (what the test hook reports).
     pub driven_nodes: Vec<usize>,
     pub driven_targets: Vec<(usize, usize)>,
@@ -213,7 +221,8 @@ pub struct GpuAvatar {
 
 impl GpuAvatar {
     /// Uploads `avatar`; fails when a skin needs more joints than the GPU's textures hold.
-    pub fn new(context: &Context, avatar: Avatar, rig: Rig) -> Result<Self, String> {
+    /// Uploads `avatar`; `vrm` draws its VRM materials with MToon and swings its spring bones.
+    pub fn new(context: &Context, avatar: Avatar, rig: Rig, vrm: bool) -> Result<Self, String> {
         // SAFETY: a plain query of the current WebGL2 context.
         let max_texture_size =
             unsafe { context.get_parameter_i32(context::MAX_TEXTURE_SIZE) }.max(1) as u32;
@@ -223,6 +232,16 @@ impl GpuAvatar {
             .map(|m| Surface::new(context, m, &avatar.images))
             .collect();
         let fallback_material = Surface::fallback(context);
+        let mut mtoon_textures = MToonTextures::new(context);
+        let mtoon = avatar
+            .materials
+            .iter()
+            .map(|m| {
+                vrm.then(|| MToonSurface::new(m, &avatar.images, &mut mtoon_textures))
+                    .flatten()
+            })
+            .collect();
+        let springs = (vrm && !avatar.springs.is_empty()).then(|| SpringState::new(&avatar));
         let mut draws = Vec::new();
         for node in avatar.mesh_nodes() {
             let mesh = avatar.nodes[node].mesh.expect("a mesh node");
@@ -251,11 +270,28 @@ impl GpuAvatar {
         let mut driven_nodes: Vec<usize> = rig.bones.iter().map(|b| b.node).collect();
         driven_nodes.sort_unstable();
         driven_nodes.dedup();
+        // Morph targets the mapping moves, directly or through VRM expressions; eye bones a
+        // VRM's lookAt turns.
         let mut driven_targets: Vec<(usize, usize)> = rig
             .morphs
             .iter()
             .flat_map(|m| m.binds.iter().map(|&(mesh, t, _)| (mesh, t)))
+            .chain(rig.expressions.iter().flat_map(|d| {
+                avatar.expressions[d.expression]
+                    .binds
+                    .iter()
+                    .map(|&(mesh, t, _)| (mesh, t))
+            }))
             .collect();
+        if avatar.look_at.is_some() && rig.vrm {
+            driven_nodes.extend(
+                ["leftEye", "rightEye"]
+                    .iter()
+                    .filter_map(|b| avatar.humanoid.get(*b)),
+            );
+            driven_nodes.sort_unstable();
+            driven_nodes.dedup();
+        }
         driven_targets.sort_unstable();
         driven_targets.dedup();
         let pose = Pose::rest(&avatar);
@@ -271,6 +307,10 @@ impl GpuAvatar {
             draws,
             materials,
             fallback_material,
+            mtoon,
+            mtoon_textures,
+            springs,
+            last_update_us: None,
             driven_nodes,
             driven_targets,
         })
@@ -281,6 +321,25 @@ impl GpuAvatar {
     pub fn update(&mut self, now_us: u64) {
         if let Some(face) = self.timeline.sample(now_us) {
             self.rig.apply(&self.avatar, &face, &mut self.pose);
+        }
+        // Springs and UV animation run on the page's clock (a stalled tab skips ahead).
+        let dt = self
+            .last_update_us
+            .map_or(0.0, |last| now_us.saturating_sub(last) as f32 * 1e-6);
+        self.last_update_us = Some(now_us);
+        if let Some(springs) = &mut self.springs {
+            springs.advance(&self.avatar, &mut self.pose.rotations, dt);
+        }
+        for (i, surface) in self.mtoon.iter_mut().enumerate() {
+            if let Some(surface) = surface {
+                let shift = self
+                    .pose
+                    .expressions
+                    .materials
+                    .get(i)
+                    .and_then(Option::as_ref);
+                surface.update(shift, dt);
+            }
         }
         self.world = world_matrices(&self.avatar, &self.pose.rotations, self.placement);
         for draw in &mut self.draws {
@@ -298,18 +357,55 @@ impl GpuAvatar {
         }
     }
 
-    pub fn render(&self, camera: &Camera, lights: &[&dyn Light]) {
-        // Opaque first, then blended materials.
+    pub fn render(&self, camera: &Camera, lights: &[&dyn Light], scene: &SceneLights) {
+        // Opaque first (MToon outlines after their surfaces), then blended materials — MToon
+        // ones in their render order, as three-vrm sorts them.
         for transparent in [false, true] {
-            for draw in &self.draws {
-                let material = self
-                    .materials
-                    .get(draw.material)
-                    .unwrap_or(&self.fallback_material);
-                if material.transparent == transparent {
-                    draw.geometry
-                        .render_with_material(material.material(), camera, lights);
+            let mut draws: Vec<&Draw> = self
+                .draws
+                .iter()
+                .filter(|d| self.is_transparent(d.material) == transparent)
+                .collect();
+            draws.sort_by_key(|d| self.mtoon_of(d.material).map_or(0, |m| m.render_order()));
+            for draw in draws {
+                match self.mtoon_of(draw.material) {
+                    Some(surface) => {
+                        let pass = surface.pass(&self.mtoon_textures, scene, false);
+                        draw.geometry.render_with_material(&pass, camera, lights);
+                        if surface.has_outline() {
+                            let outline = surface.pass(&self.mtoon_textures, scene, true);
+                            let hull = Outlined {
+                                geometry: &draw.geometry,
+                                context: &draw.geometry.context,
+                            };
+                            hull.render_with_material(&outline, camera, lights);
+                        }
+                    }
+                    None => {
+                        let material = self
+                            .materials
+                            .get(draw.material)
+                            .unwrap_or(&self.fallback_material);
+                        draw.geometry
+                            .render_with_material(material.material(), camera, lights);
+                    }
                 }
+            }
+        }
+    }
+
+    fn mtoon_of(&self, material: usize) -> Option<&MToonSurface> {
+        self.mtoon.get(material).and_then(Option::as_ref)
+    }
+
+    fn is_transparent(&self, material: usize) -> bool {
+        match self.mtoon_of(material) {
+            Some(m) => m.transparent(),
+            None => {
+                self.materials
+                    .get(material)
+                    .unwrap_or(&self.fallback_material)
+                    .transparent
             }
         }
     }
@@ -343,6 +439,42 @@ impl GpuAvatar {
             "seq": seq, "t_us": t_us, "received_us": received_us,
             "morphs": morphs, "bones": bones,
         })
+    }
+
+    /// Everything this avatar's next draw uses, for [`crate::snapshot`]: local rotations of
+    /// every node, morph weights of every mesh, placement, expressions after their overrides.
+    pub fn snapshot(&self) -> serde_json::Value {
+        let rotations: Vec<[f32; 4]> = self.pose.rotations.iter().map(|q| q.to_array()).collect();
+        let expressions: serde_json::Map<String, serde_json::Value> = self
+            .avatar
+            .expressions
+            .iter()
+            .zip(&self.pose.expressions.applied)
+            .map(|(e, w)| (e.name.clone(), (*w).into()))
+            .collect();
+        serde_json::json!({
+            "rotations": rotations,
+            "weights": self.pose.weights,
+            "placement": self.placement.to_cols_array(),
+            "expressions": expressions,
+        })
+    }
+
+    /// The VRM expressions' weights after their overrides (`None` without VRM expressions).
+    pub fn expression_weights(&self) -> Option<Vec<(&str, f32)>> {
+        (self.rig.vrm && !self.avatar.expressions.is_empty()).then(|| {
+            self.avatar
+                .expressions
+                .iter()
+                .zip(&self.pose.expressions.applied)
+                .map(|(e, w)| (e.name.as_str(), *w))
+                .collect()
+        })
+    }
+
+    /// The lookAt's yaw and pitch (degrees) this frame.
+    pub fn gaze(&self) -> Option<[f32; 2]> {
+        self.pose.expressions.gaze
     }
 
     /// World position of the head: the head bone, else the centre of the rest head bounds.

@@ -16,7 +16,11 @@ mod gpu;
 #[cfg(target_arch = "wasm32")]
 mod loader;
 #[cfg(target_arch = "wasm32")]
+mod mtoon;
+#[cfg(target_arch = "wasm32")]
 mod net;
+#[cfg(target_arch = "wasm32")]
+mod snapshot;
 #[cfg(target_arch = "wasm32")]
 mod surface;
 

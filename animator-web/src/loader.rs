@@ -27,29 +27,59 @@ pub fn avatar_external_uris(bytes: &[u8]) -> Result<Vec<String>, JsError> {
     kamen_avatar::external_uris(bytes).map_err(|e| JsError::new(&e.to_string()))
 }
 
-/// Decodes an avatar file (with its external files, `names[i]` → `files[i]`) within
-/// `budget_bytes`; what the worker runs.
+fn resources(names: Vec<String>, files: Array) -> HashMap<String, Vec<u8>> {
+    names
+        .into_iter()
+        .zip(files.iter())
+        .map(|(name, file)| (name, Uint8Array::new(&file).to_vec()))
+        .collect()
+}
+
+fn catch_panics() {
+    std::panic::set_hook(Box::new(|info| {
+        PANIC.with(|p| *p.borrow_mut() = info.to_string());
+    }));
+}
+
+/// What of a compressed file (EXT_meshopt_compression, KHR_draco_mesh_compression) the official
+/// decoders must decode, for www/compressed.js (`undefined` when nothing is compressed); the
+/// worker runs it before [`decode_avatar`].
+#[wasm_bindgen]
+pub fn avatar_decode_requests(
+    bytes: &[u8],
+    names: Vec<String>,
+    files: Array,
+    budget_bytes: f64,
+) -> Result<Option<Vec<u8>>, JsError> {
+    catch_panics();
+    let options = LoadOptions {
+        budget_bytes: budget_bytes as u64,
+    };
+    kamen_avatar::compressed::decode_requests(bytes, &resources(names, files), &options)
+        .map_err(|e| JsError::new(&e.to_string()))
+}
+
+/// Decodes an avatar file (with its external files, `names[i]` → `files[i]`, and the decoders'
+/// answer when it is compressed) within `budget_bytes`; what the worker runs.
 #[wasm_bindgen]
 pub fn decode_avatar(
     bytes: &[u8],
     names: Vec<String>,
     files: Array,
     budget_bytes: f64,
+    decoded: Option<Vec<u8>>,
 ) -> Result<Vec<u8>, JsError> {
-    std::panic::set_hook(Box::new(|info| {
-        PANIC.with(|p| *p.borrow_mut() = info.to_string());
-    }));
-    let resources: HashMap<String, Vec<u8>> = names
-        .into_iter()
-        .zip(files.iter())
-        .map(|(name, file)| (name, Uint8Array::new(&file).to_vec()))
-        .collect();
+    catch_panics();
+    let resources = resources(names, files);
     let options = LoadOptions {
         budget_bytes: budget_bytes as u64,
     };
-    Avatar::load_with(bytes, &resources, &options)
-        .map(|avatar| avatar.to_bytes())
-        .map_err(|e| JsError::new(&e.to_string()))
+    match decoded {
+        Some(decoded) => Avatar::load_decoded(bytes, &resources, &decoded, &options),
+        None => Avatar::load_with(bytes, &resources, &options),
+    }
+    .map(|avatar| avatar.to_bytes())
+    .map_err(|e| JsError::new(&e.to_string()))
 }
 
 /// What the decoder panicked with (empty if it did not).

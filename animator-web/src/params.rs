@@ -174,6 +174,8 @@ pub struct PageParams {
     pub antialias: Option<bool>,
     /// `?budget=MiB`: the most memory one avatar may take once decoded.
     pub load_budget_bytes: u64,
+    /// `?vrm=0` draws VRMs as plain glTF (no MToon, no spring bones): for comparisons.
+    pub vrm_rendering: bool,
     /// Problems with the parameters, shown on the page.
     pub errors: Vec<String>,
 }
@@ -324,6 +326,7 @@ pub fn parse(pairs: &[(String, String)]) -> PageParams {
         smoothing: flag("smooth").unwrap_or(true),
         antialias: flag("antialias"),
         load_budget_bytes,
+        vrm_rendering: flag("vrm").unwrap_or(true),
         errors,
     }
 }
@@ -355,6 +358,13 @@ mod tests {
                 "{bad}"
             );
         }
+    }
+
+    #[test]
+    fn vrm_rendering_is_on_unless_turned_off() {
+        assert!(p(&[]).vrm_rendering);
+        assert!(!p(&[("vrm", "0")]).vrm_rendering);
+        assert!(p(&[("vrm", "1")]).vrm_rendering);
     }
 
     #[test]

@@ -2,7 +2,7 @@
 // while a large or hostile file is fetched and parsed (animator-web/src/loader.rs). One
 // message in (the compiled module, a URL or a dropped file, a label for errors, the memory
 // budget), one message out (the decoded avatar's bytes, or an error line).
-import init, { avatar_external_uris, decode_avatar, decoder_panic } from './kamen_animator.js';
+import init, { avatar_decode_requests, avatar_external_uris, decode_avatar, decoder_panic } from './kamen_animator.js';
 
 async function fetchBytes(url) {
   let response;
@@ -15,17 +15,32 @@ async function fetchBytes(url) {
   return new Uint8Array(await response.arrayBuffer());
 }
 
-async function load({ url, file, label, budget }) {
-  const bytes = file ? new Uint8Array(await file.arrayBuffer()) : await fetchBytes(url);
-  const names = [];
-  const files = [];
-  for (const uri of avatar_external_uris(bytes)) {
-    if (!url) throw new Error(`${label}: refers to the external file \`${uri}\`; drop a .glb or .vrm instead`);
-    names.push(uri);
-    files.push(await fetchBytes(new URL(uri, url).href));
-  }
+/** meshoptimizer's and Draco's decoders, served in vendor/ (loaded when a file needs them). */
+function decoders() {
+  const vendor = (name) => new URL(`./vendor/${name}`, import.meta.url).href;
+  return {
+    meshopt: null,
+    async load() {
+      this.meshopt ??= (await import(vendor('meshopt_decoder.mjs'))).MeshoptDecoder;
+      return this;
+    },
+    async draco() {
+      // Draco's decoder is a CommonJS module: evaluated with a module object of its own.
+      const [source, wasm] = await Promise.all([
+        fetch(vendor('draco_decoder_gltf_nodejs.js')).then((r) => r.text()),
+        fetchBytes(vendor('draco_decoder_gltf.wasm')),
+      ]);
+      const module = { exports: {} };
+      new Function('module', 'exports', source)(module, module.exports);
+      return module.exports({ wasmBinary: wasm });
+    },
+  };
+}
+
+/** Runs a call into the decoder, turning its failures into one line naming the file. */
+function decoding(label, call) {
   try {
-    return decode_avatar(bytes, names, files, budget);
+    return call();
   } catch (e) {
     let panic = '';
     try { panic = decoder_panic(); } catch { /* the instance is gone */ }
@@ -35,6 +50,29 @@ async function load({ url, file, label, budget }) {
     }
     throw new Error(`${label}: ${e?.message ?? e}`);
   }
+}
+
+async function load({ url, file, label, budget }) {
+  const bytes = file ? new Uint8Array(await file.arrayBuffer()) : await fetchBytes(url);
+  const names = [];
+  const files = [];
+  for (const uri of avatar_external_uris(bytes)) {
+    if (!url) throw new Error(`${label}: refers to the external file \`${uri}\`; drop a .glb or .vrm instead`);
+    names.push(uri);
+    files.push(await fetchBytes(new URL(uri, url).href));
+  }
+  // A compressed file goes through the official decoders first (compressed.js).
+  const requests = decoding(label, () => avatar_decode_requests(bytes, names, files, budget));
+  let decoded;
+  if (requests) {
+    const { decodeCompressed } = await import('./compressed.js');
+    try {
+      decoded = await decodeCompressed(requests, await decoders().load());
+    } catch (e) {
+      throw new Error(`${label}: ${e?.message ?? e}`);
+    }
+  }
+  return decoding(label, () => decode_avatar(bytes, names, files, budget, decoded));
 }
 
 self.onmessage = async ({ data }) => {

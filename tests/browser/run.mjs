@@ -5,11 +5,10 @@
 import assert from 'node:assert/strict';
 import { copyFileSync, readdirSync, writeFileSync } from 'node:fs';
 import path from 'node:path';
-import { crc32, deflateSync } from 'node:zlib';
 import { after, before, describe, test } from 'node:test';
 
 import {
-  ROOT, angleBetween, changed, checkBuilt, hook, launchBrowser, openAnimator, publisher,
+  ROOT, angleBetween, changed, checkBuilt, hook, launchBrowser, openAnimator, png, publisher,
   removeDir, settle, sleep, snapshot, startRelay, tempDir, thesisPublisher, waitHook,
 } from './lib.mjs';
 
@@ -503,27 +502,6 @@ test('8 avatars at once render, each with its own head', async () => {
 });
 
 /** A PNG of RGBA rows (8 bits per channel), for textures made by the tests. */
-function png(width, height, rgba) {
-  const chunk = (type, data) => {
-    const body = Buffer.concat([Buffer.from(type, 'ascii'), data]);
-    const out = Buffer.alloc(body.length + 8);
-    out.writeUInt32BE(data.length, 0);
-    body.copy(out, 4);
-    out.writeUInt32BE(crc32(body), body.length + 4);
-    return out;
-  };
-  const header = Buffer.alloc(13);
-  header.writeUInt32BE(width, 0);
-  header.writeUInt32BE(height, 4);
-  header.set([8, 6, 0, 0, 0], 8); // 8 bits, RGBA
-  const rows = [];
-  for (let y = 0; y < height; y += 1) {
-    rows.push(Buffer.from([0]), Buffer.from(rgba.subarray(y * width * 4, (y + 1) * width * 4)));
-  }
-  return Buffer.concat([Buffer.from([137, 80, 78, 71, 13, 10, 26, 10]), chunk('IHDR', header),
-    chunk('IDAT', deflateSync(Buffer.concat(rows))), chunk('IEND', Buffer.alloc(0))]);
-}
-
 /**
  * A 1 × 1 quad facing the camera, unlit, alpha MASK (cutoff 0.5), textured with 8 × 1 texels:
  * four opaque red, four green with alpha 0; `transform` is its KHR_texture_transform.
