@@ -370,8 +370,9 @@ impl GpuAvatar {
             for draw in draws {
                 match self.mtoon_of(draw.material) {
                     Some(surface) => {
-                        let pass = surface.pass(&self.mtoon_textures, scene, false);
-                        draw.geometry.render_with_material(&pass, camera, lights);
+                        for pass in surface.surface_passes(&self.mtoon_textures, scene) {
+                            draw.geometry.render_with_material(&pass, camera, lights);
+                        }
                         if surface.has_outline() {
                             let outline = surface.pass(&self.mtoon_textures, scene, true);
                             let hull = Outlined {
@@ -442,7 +443,8 @@ impl GpuAvatar {
     }
 
     /// Everything this avatar's next draw uses, for [`crate::snapshot`]: local rotations of
-    /// every node, morph weights of every mesh, placement, expressions after their overrides.
+    /// every node, morph weights of every mesh, placement, expressions after their overrides,
+    /// each MToon material's UV animation offsets.
     pub fn snapshot(&self) -> serde_json::Value {
         let rotations: Vec<[f32; 4]> = self.pose.rotations.iter().map(|q| q.to_array()).collect();
         let expressions: serde_json::Map<String, serde_json::Value> = self
@@ -457,6 +459,7 @@ impl GpuAvatar {
             "weights": self.pose.weights,
             "placement": self.placement.to_cols_array(),
             "expressions": expressions,
+            "uv_animation": self.mtoon.iter().map(|m| m.as_ref().map(MToonSurface::uv_animation)).collect::<Vec<_>>(),
         })
     }
 

@@ -8,7 +8,7 @@ use std::collections::HashMap;
 use glam::{Mat3 as GMat3, Vec3 as GVec3};
 use kamen_avatar::expression::MaterialShift;
 use kamen_avatar::model::{AlphaMode, Image, Material as AvatarMaterial};
-use kamen_avatar::mtoon::{MToon, OutlineWidthMode, TextureRef};
+use kamen_avatar::mtoon::{MToon, OutlineWidthMode, TextureRef, Wrap};
 use kamen_avatar::vrm::ColorProperty;
 use three_d::*;
 
@@ -104,10 +104,14 @@ impl<G: Geometry> Geometry for Outlined<'_, G> {
 /// At most this many directional lights (the shader's array size).
 const MAX_DIRECTIONAL_LIGHTS: usize = 4;
 
-/// An avatar's images on the GPU as MToon samples them: each image once per colour space.
+/// Which upload of an image a texture samples: the image, whether sRGB-decoded, its wrapping.
+type TextureKey = (usize, bool, [Wrap; 2]);
+
+/// An avatar's images on the GPU as MToon samples them: each image once per colour space and
+/// sampler wrapping.
 pub struct MToonTextures {
     context: Context,
-    textures: HashMap<(usize, bool), Texture2D>,
+    textures: HashMap<TextureKey, Texture2D>,
 }
 
 impl MToonTextures {
@@ -118,11 +122,17 @@ impl MToonTextures {
         }
     }
 
-    /// Uploads `images[index]` (sRGB-decoded by the GPU when `srgb`), once.
-    fn upload(&mut self, images: &[Image], index: usize, srgb: bool) {
+    /// Uploads `texture`'s image (sRGB-decoded by the GPU when `srgb`), once.
+    fn upload(&mut self, images: &[Image], texture: &TextureRef, srgb: bool) {
         let context = &self.context;
-        self.textures.entry((index, srgb)).or_insert_with(|| {
-            let image = &images[index];
+        let wrapping = |w: Wrap| match w {
+            Wrap::Repeat => Wrapping::Repeat,
+            Wrap::ClampToEdge => Wrapping::ClampToEdge,
+            Wrap::MirroredRepeat => Wrapping::MirroredRepeat,
+        };
+        let key = (texture.image, srgb, texture.wrap);
+        self.textures.entry(key).or_insert_with(|| {
+            let image = &images[texture.image];
             let mipmap = Some(Mipmap {
                 filter: Interpolation::Linear,
                 max_levels: u32::MAX,
@@ -138,8 +148,8 @@ impl MToonTextures {
                     Interpolation::Linear,
                     Interpolation::Linear,
                     mipmap,
-                    Wrapping::Repeat,
-                    Wrapping::Repeat,
+                    wrapping(texture.wrap[0]),
+                    wrapping(texture.wrap[1]),
                     |texture| {
                         let levels = texture.number_of_mip_maps() as i32;
                         let format = if srgb {
@@ -172,8 +182,8 @@ impl MToonTextures {
         });
     }
 
-    fn get(&self, index: usize, srgb: bool) -> &Texture2D {
-        &self.textures[&(index, srgb)]
+    fn get(&self, texture: &TextureRef, srgb: bool) -> &Texture2D {
+        &self.textures[&(texture.image, srgb, texture.wrap)]
     }
 }
 
@@ -289,13 +299,8 @@ impl MToonSurface {
         textures: &mut MToonTextures,
     ) -> Option<MToonSurface> {
         let params = material.mtoon.as_deref()?.clone();
-        let base = material.base_color_image.map(|image| TextureRef {
-            image,
-            transform: material.base_color_transform,
-            uv_set: material.base_color_uv_set,
-        });
         let slots = [
-            base,
+            params.base_texture,
             params.shade_texture,
             params.shading_shift_texture,
             params.matcap_texture,
@@ -306,11 +311,11 @@ impl MToonSurface {
         ];
         for (slot, texture) in SLOTS.iter().zip(&slots) {
             if let Some(t) = texture {
-                textures.upload(images, t.image, slot.srgb);
+                textures.upload(images, t, slot.srgb);
             }
         }
         if let Some(t) = &params.outline_width_texture {
-            textures.upload(images, t.image, false);
+            textures.upload(images, t, false);
         }
         let rest = Colors {
             lit: material.base_color,
@@ -335,6 +340,11 @@ impl MToonSurface {
 
     pub fn transparent(&self) -> bool {
         self.alpha_mode == AlphaMode::Blend
+    }
+
+    /// The UV animation so far: scroll x, scroll y (UV units), rotation phase (radians).
+    pub fn uv_animation(&self) -> [f32; 3] {
+        self.uv_animation
     }
 
     pub fn has_outline(&self) -> bool {
@@ -397,6 +407,31 @@ impl MToonSurface {
             textures,
             lights,
             outline,
+            cull: None,
+        }
+    }
+
+    /// The draws of the surface itself: one, or — blended and double-sided — its back faces
+    /// and then its front faces, as three.js draws such a material.
+    pub fn surface_passes<'a>(
+        &'a self,
+        textures: &'a MToonTextures,
+        lights: &'a SceneLights,
+    ) -> Vec<MToonPass<'a>> {
+        let pass = self.pass(textures, lights, false);
+        if self.transparent() && self.double_sided {
+            vec![
+                MToonPass {
+                    cull: Some(Cull::Front),
+                    ..self.pass(textures, lights, false)
+                },
+                MToonPass {
+                    cull: Some(Cull::Back),
+                    ..pass
+                },
+            ]
+        } else {
+            vec![pass]
         }
     }
 }
@@ -438,6 +473,8 @@ pub struct MToonPass<'a> {
     textures: &'a MToonTextures,
     lights: &'a SceneLights,
     outline: bool,
+    /// The faces culled, when not the material's own choice.
+    cull: Option<Cull>,
 }
 
 impl MToonPass<'_> {
@@ -519,7 +556,7 @@ impl Material for MToonPass<'_> {
         for ((slot, texture), transform) in SLOTS.iter().zip(&s.textures).zip(&s.transforms) {
             program.use_uniform_if_required(slot.transform, m3(*transform));
             if let Some(t) = texture {
-                program.use_texture(slot.sampler, self.textures.get(t.image, slot.srgb));
+                program.use_texture(slot.sampler, self.textures.get(t, slot.srgb));
             }
         }
         let lights = self.lights;
@@ -555,17 +592,16 @@ impl Material for MToonPass<'_> {
             program
                 .use_uniform_if_required("outlineWidthMultiplyTextureUvTransform", m3(transform));
             if let Some(t) = &p.outline_width_texture {
-                program.use_texture(
-                    "outlineWidthMultiplyTexture",
-                    self.textures.get(t.image, false),
-                );
+                program.use_texture("outlineWidthMultiplyTexture", self.textures.get(t, false));
             }
         }
     }
 
     fn render_states(&self) -> RenderStates {
         let s = self.surface;
-        let cull = if self.outline {
+        let cull = if let Some(cull) = self.cull {
+            cull
+        } else if self.outline {
             Cull::Front
         } else if s.double_sided {
             Cull::None
@@ -575,8 +611,17 @@ impl Material for MToonPass<'_> {
         let transparent = s.transparent();
         RenderStates {
             cull,
+            // three.js's normal blending: the canvas's alpha covers what is drawn, so a blended
+            // material shows on a transparent page background too.
             blend: if transparent {
-                Blend::TRANSPARENCY
+                Blend::Enabled {
+                    source_rgb_multiplier: BlendMultiplierType::SrcAlpha,
+                    source_alpha_multiplier: BlendMultiplierType::One,
+                    destination_rgb_multiplier: BlendMultiplierType::OneMinusSrcAlpha,
+                    destination_alpha_multiplier: BlendMultiplierType::OneMinusSrcAlpha,
+                    rgb_equation: BlendEquationType::Add,
+                    alpha_equation: BlendEquationType::Add,
+                }
             } else {
                 Blend::Disabled
             },

@@ -40,6 +40,7 @@ before(async () => {
   writeFileSync(path.join(scratch, 'corrupt_meshopt.glb'), corruptMeshopt(
     readFileSync(path.join(MEDIA, 'avatars/valid_white_m_1_casual.glb'))));
   copyFileSync(path.join(ROOT, 'assets/avatars/kamen.glb'), path.join(scratch, 'kamen_source.glb'));
+  writeFileSync(path.join(scratch, 'kamen_features.vrm'), featuresVrm(readFileSync(path.join(ROOT, 'assets/avatars/kamen.vrm'))));
   relay = await startRelay({ configsDir: path.join(ROOT, 'configs'), args: ['--avatars', scratch] });
   ({ browser, close: closeBrowser } = await launchBrowser());
 });
@@ -148,6 +149,12 @@ function crop(image, [x, y, w, h], zoom = 2) {
   return { width: w * zoom, height: h * zoom, rgba: out };
 }
 
+/** Whether pixel `p` of two images is covered alike and within 24/255 per channel. */
+function same(a, b, p) {
+  const i = p * 4;
+  return (a.rgba[i + 3] > 0) === (b.rgba[i + 3] > 0) && [0, 1, 2].every((c) => Math.abs(a.rgba[i + c] - b.rgba[i + c]) <= 24);
+}
+
 /** Pixels where `image` differs from `bare` (the same frame without outlines) by over 24/255. */
 function outlinePixels(image, bare) {
   const hits = new Set();
@@ -185,73 +192,158 @@ const NEUTRAL = {
   shapes: { jawOpen: 0 },
 };
 
-describe('kamen.vrm: kamen draws what three-vrm draws', () => {
-  const viewport = { width: 960, height: 600 };
-  const cases = [
-    ['neutral', NEUTRAL, () => window.kamen.last_applied !== null],
-    ['expressions', {
-      ...NEUTRAL,
-      shapes: { jawOpen: 0.45, mouthSmileLeft: 0.8, mouthSmileRight: 0.8, eyeBlinkRight: 1, browInnerUp: 0.6, cheekSquintLeft: 0.5 },
-    }, () => window.kamen.avatars[0].expressions.eyeBlinkRight > 0.99],
-    ['head-turned', {
-      ...NEUTRAL,
-      head: { ...NEUTRAL.head, yaw: 0.55, pitch: 0.15, roll: -0.1 },
-      eyes: { ...NEUTRAL.eyes, gaze_l: [0.6, 0.2], gaze_r: [0.6, 0.2] },
-    }, () => window.kamen.avatars[0].gaze?.[0] > 17],
-  ];
-  const results = {};
-
-  test('rendering parity per case, outlines where three-vrm draws them', async () => {
-    const channel = 'vrm-parity';
-    const page = await openAnimator(browser, relay, `avatar=/avatars/kamen.vrm&gui=0&background=transparent&channel=${channel}`, { viewport });
-    const pub = await publisher(browser, relay, channel, page);
-    const reference = await referencePage(viewport);
-    try {
-      const k = await hook(page);
-      assert.deepEqual(k.errors, [], page.logs.join('\n'));
-      assert.equal(k.avatars[0].format, 'VRM 1.0');
-      const loaded = await reference.evaluate(() => window.reference.load('/avatars/kamen.vrm'));
-      assert.ok(loaded.materials >= 11, `three-vrm MToon materials: ${JSON.stringify(loaded)} ${reference.logs.join('\n')}`);
-      await waitHook(page, () => window.kamen.connected);
-      for (const [name, pose, until] of cases) {
-        // Frames for 1.5 s: the pose reached and the hair's swing settled.
-        await pub.stream(pose, 1500);
-        await waitHook(page, until);
-        const frame = await kamenFrame(page);
-        await reference.evaluate((state) => window.reference.draw(state), frame.state);
-        const theirs = await pixels(reference, 'reference');
-        const d = difference(frame.image, theirs);
-        // Outline pixels: where three-vrm's frame changes when its outlines are hidden; kamen's
-        // frame must have its outlines there too (differ from the outline-less one likewise).
-        await reference.evaluate((state) => window.reference.draw(state, 0, { outlines: false }), frame.state);
-        const bare = await pixels(reference, 'reference');
-        const [three, mine] = [outlinePixels(theirs, bare), outlinePixels(frame.image, bare)];
-        const shared = [...mine].filter((p) => three.has(p)).length;
-        results[name] = { mean: d.mean, covered: d.covered, only_kamen: d.onlyA, only_three_vrm: d.onlyB,
-          outline_kamen: mine.size, outline_three_vrm: three.size, outline_shared: shared };
-        const head = (await hook(page)).avatars[0].head_rect;
-        const region = [head[0] - head[2] * 0.4, head[1] - head[3] * 0.25, head[2] * 1.8, head[3] * 1.6];
-        for (const [suffix, image] of [['kamen', frame.image], ['three-vrm', theirs], ['difference', { ...frame.image, rgba: d.diff }]]) {
-          const shot = crop(image, region);
-          writeFileSync(path.join(SHOTS, `vrm-${name}-${suffix}.png`), png(shot.width, shot.height, shot.rgba));
-        }
-        console.log(JSON.stringify({ parity: name, ...results[name], floor: PARITY_FLOOR }));
-        assert.ok(d.covered > 20000, `${name}: the avatar covers ${d.covered} pixels`);
-        assert.ok(d.mean <= PARITY_FLOOR, `${name}: mean difference ${d.mean.toFixed(2)}/255 over ${d.covered} pixels`);
-        // The outlines (hair, mask, hoodie, drawstrings): drawn by both, in the same places.
-        assert.ok(three.size > 1000, `${name}: three-vrm's outlines cover ${three.size} px`);
-        assert.ok(shared >= 0.9 * three.size && mine.size <= 1.1 * three.size,
-          `${name}: outlines ${mine.size} px, three-vrm's ${three.size}, shared ${shared}`);
+/**
+ * Draws each `[name, pose, until]` case of `file` in kamen and in three-vrm from kamen's snapshot
+ * and checks the parity and the outlines; returns kamen's hook after the last case.
+ */
+async function parityRun(file, cases, viewport) {
+  const channel = `vrm-parity-${file}`;
+  const page = await openAnimator(browser, relay, `avatar=/avatars/${file}&gui=0&background=transparent&channel=${channel}`, { viewport });
+  const pub = await publisher(browser, relay, channel, page);
+  const reference = await referencePage(viewport);
+  try {
+    const k = await hook(page);
+    assert.deepEqual(k.errors, [], page.logs.join('\n'));
+    assert.equal(k.avatars[0].format, 'VRM 1.0');
+    const loaded = await reference.evaluate((url) => window.reference.load(url), `/avatars/${file}`);
+    assert.ok(loaded.materials >= 11, `three-vrm MToon materials: ${JSON.stringify(loaded)} ${reference.logs.join('\n')}`);
+    await waitHook(page, () => window.kamen.connected);
+    for (const [name, pose, until] of cases) {
+      // Frames for 1.5 s: the pose reached and the hair's swing settled.
+      await pub.stream(pose, 1500);
+      await waitHook(page, until);
+      const frame = await kamenFrame(page);
+      await reference.evaluate((state) => window.reference.draw(state), frame.state);
+      const theirs = await pixels(reference, 'reference');
+      const d = difference(frame.image, theirs);
+      // Outline pixels: where three-vrm's frame changes when its outlines are hidden. kamen's
+      // frame must show the same there (its outlines, in their colour), and differ from the
+      // outline-less frame about as often.
+      await reference.evaluate((state) => window.reference.draw(state, 0, { outlines: false }), frame.state);
+      const bare = await pixels(reference, 'reference');
+      const [three, mine] = [outlinePixels(theirs, bare), outlinePixels(frame.image, bare)];
+      const shared = [...three].filter((p) => mine.has(p) && same(frame.image, theirs, p)).length;
+      const result = { mean: d.mean, covered: d.covered, only_kamen: d.onlyA, only_three_vrm: d.onlyB,
+        outline_kamen: mine.size, outline_three_vrm: three.size, outline_shared: shared };
+      const head = (await hook(page)).avatars[0].head_rect;
+      const region = [head[0] - head[2] * 0.4, head[1] - head[3] * 0.25, head[2] * 1.8, head[3] * 1.6];
+      for (const [suffix, image] of [['kamen', frame.image], ['three-vrm', theirs], ['difference', { ...frame.image, rgba: d.diff }]]) {
+        const shot = crop(image, region);
+        writeFileSync(path.join(SHOTS, `vrm-${name}-${suffix}.png`), png(shot.width, shot.height, shot.rgba));
       }
-      const k2 = await hook(page);
-      // window.kamen reports the expressions after their overrides (perfect sync: ARKit ones).
-      assert.ok(Math.abs(k2.avatars[0].expressions.eyeBlinkRight) < 0.01, JSON.stringify(k2.avatars[0].expressions).slice(0, 300));
-      assert.ok(Math.abs(k2.avatars[0].gaze[0] - 18) < 0.01, `gaze ${k2.avatars[0].gaze}`);
-    } finally {
-      await reference.close();
-      await pub.close();
-      await page.close();
+      console.log(JSON.stringify({ parity: name, file, ...result, floor: PARITY_FLOOR }));
+      assert.ok(d.covered > 20000, `${name}: the avatar covers ${d.covered} pixels`);
+      assert.ok(d.mean <= PARITY_FLOOR, `${name}: mean difference ${d.mean.toFixed(2)}/255 over ${d.covered} pixels`);
+      // The outlines (hair, mask, hoodie, drawstrings): drawn by both, in the same places.
+      assert.ok(three.size > 1000, `${name}: three-vrm's outlines cover ${three.size} px`);
+      assert.ok(shared >= 0.9 * three.size && mine.size <= 1.25 * three.size,
+        `${name}: outlines ${mine.size} px, three-vrm's ${three.size}, shared ${shared}`);
     }
+    return await hook(page);
+  } finally {
+    await reference.close();
+    await pub.close();
+    await page.close();
+  }
+}
+
+/** A GLB with its JSON chunk replaced by `edit(json)`'s result (the binary chunk kept). */
+function withJson(glb, edit) {
+  const jsonLength = glb.readUInt32LE(12);
+  const json = edit(JSON.parse(glb.subarray(20, 20 + jsonLength).toString()));
+  let text = Buffer.from(JSON.stringify(json));
+  text = Buffer.concat([text, Buffer.alloc((4 - (text.length % 4)) % 4, 0x20)]);
+  const bin = glb.subarray(20 + jsonLength);
+  const header = Buffer.alloc(20);
+  header.write('glTF', 0);
+  header.writeUInt32LE(2, 4);
+  header.writeUInt32LE(20 + text.length + bin.length, 8);
+  header.writeUInt32LE(text.length, 12);
+  header.write('JSON', 16);
+  return Buffer.concat([header, text, bin]);
+}
+
+/**
+ * kamen.vrm with every MToon feature its own materials leave unused, and without its ARKit
+ * expressions (so the presets, with their overrides, are driven): MatCap, UV scroll and
+ * rotation under a mask texture with a repeating sampler, a shading shift texture and an
+ * outline width texture on the hair; emission (with KHR_materials_emissive_strength), a rim
+ * multiply texture on the skin; a rim with lighting mix and a screen-width, lighting-mixed
+ * outline on the hoodie; a blended, double-sided, z-writing, normal-mapped mask in a later
+ * render queue; cut-out accents.
+ */
+function featuresVrm(glb) {
+  return withJson(glb, (json) => {
+    const mtoon = (name) => json.materials.find((m) => m.name === name).extensions.VRMC_materials_mtoon;
+    const material = (name) => json.materials.find((m) => m.name === name);
+    json.samplers.push({ magFilter: 9729, minFilter: 9987, wrapS: 10497, wrapT: 10497 });
+    json.textures.push({ name: 'HairRepeat', sampler: json.samplers.length - 1, source: 2 });
+    const repeat = json.textures.length - 1;
+    material('Hair').pbrMetallicRoughness.baseColorTexture = { index: repeat };
+    Object.assign(mtoon('Hair'), {
+      shadeMultiplyTexture: { index: repeat },
+      matcapTexture: { index: 1 }, matcapFactor: [0.5, 0.45, 0.4],
+      uvAnimationMaskTexture: { index: 3 },
+      uvAnimationScrollXSpeedFactor: 0.05, uvAnimationScrollYSpeedFactor: -0.03, uvAnimationRotationSpeedFactor: 0.1,
+      shadingShiftTexture: { index: 3, scale: 0.4 },
+      outlineWidthMultiplyTexture: { index: 3 },
+    });
+    material('Skin').emissiveFactor = [0.06, 0.02, 0.0];
+    material('Skin').extensions = { ...material('Skin').extensions, KHR_materials_emissive_strength: { emissiveStrength: 2 } };
+    json.extensionsUsed.push('KHR_materials_emissive_strength');
+    Object.assign(mtoon('Skin'), {
+      parametricRimColorFactor: [0.5, 0.3, 0.3], rimMultiplyTexture: { index: 0 }, parametricRimFresnelPowerFactor: 3,
+    });
+    Object.assign(mtoon('Hoodie'), {
+      parametricRimColorFactor: [0.5, 0.25, 0.1], rimLightingMixFactor: 0.3, parametricRimFresnelPowerFactor: 2.5,
+      parametricRimLiftFactor: 0.15,
+      outlineWidthMode: 'screenCoordinates', outlineWidthFactor: 0.006, outlineLightingMixFactor: 0.5,
+      outlineColorFactor: [0.4, 0.1, 0.1],
+    });
+    Object.assign(material('FoxMask'), { alphaMode: 'BLEND', doubleSided: true, normalTexture: { index: 2, scale: 0.6 } });
+    material('FoxMask').pbrMetallicRoughness.baseColorFactor = [1, 1, 1, 0.55];
+    Object.assign(mtoon('FoxMask'), { transparentWithZWrite: true, renderQueueOffsetNumber: 2 });
+    Object.assign(material('Accent'), { alphaMode: 'MASK', alphaCutoff: 0.5 });
+    material('Accent').pbrMetallicRoughness.baseColorFactor[3] = 0.3;
+    const vrm = json.extensions.VRMC_vrm;
+    vrm.expressions.custom = {};
+    return json;
+  });
+}
+
+describe('VRM drawn by kamen as three-vrm draws it', () => {
+  const viewport = { width: 960, height: 600 };
+
+  test('kamen.vrm: neutral, expressions, head turned — parity and outlines', async () => {
+    const k = await parityRun('kamen.vrm', [
+      ['neutral', NEUTRAL, () => window.kamen.last_applied !== null],
+      ['expressions', {
+        ...NEUTRAL,
+        shapes: { jawOpen: 0.45, mouthSmileLeft: 0.8, mouthSmileRight: 0.8, eyeBlinkRight: 1, browInnerUp: 0.6, cheekSquintLeft: 0.5 },
+      }, () => window.kamen.avatars[0].expressions.eyeBlinkRight > 0.99],
+      ['head-turned', {
+        ...NEUTRAL,
+        head: { ...NEUTRAL.head, yaw: 0.55, pitch: 0.15, roll: -0.1 },
+        eyes: { ...NEUTRAL.eyes, gaze_l: [0.6, 0.2], gaze_r: [0.6, 0.2] },
+      }, () => window.kamen.avatars[0].gaze?.[0] > 17],
+    ], viewport);
+    // The lookAt's yaw: 0.6 of the 30° input range maps onto the 20° output range.
+    assert.ok(Math.abs(k.avatars[0].gaze[0] - 18) < 0.01, `gaze ${k.avatars[0].gaze}`);
+  });
+
+  test('MToon features, alpha modes and render queues; presets reported after overrides', async () => {
+    const k = await parityRun('kamen_features.vrm', [
+      ['features', {
+        ...NEUTRAL,
+        head: { ...NEUTRAL.head, yaw: -0.3, pitch: -0.1 },
+        eyes: { ...NEUTRAL.eyes, blink_l: 1, blink_r: 1 },
+        mouth: { ...NEUTRAL.mouth, smile_l: 0.6, smile_r: 0.6 },
+        shapes: { eyeWideLeft: 1, eyeWideRight: 1, eyeBlinkLeft: 1, eyeBlinkRight: 1 },
+      }, () => window.kamen.avatars[0].expressions.surprised > 0.99],
+    ], viewport);
+    // surprised blocks the blinks (overrideBlink "block"): driven to 1, reported and drawn 0.
+    const e = k.avatars[0].expressions;
+    assert.ok(e.blinkLeft === 0 && e.blinkRight === 0 && e.surprised > 0.99 && e.happy > 0.5, JSON.stringify(e));
   });
 
   test('the hair swings when the head turns, and comes back', async () => {

@@ -57,11 +57,21 @@ window.reference = {
       nodes[i].quaternion.fromArray(q);
       nodes[i].updateMatrix();
     });
+    const json = gltf.parser.json;
     vrm.scene.traverse((object) => {
       const a = gltf.parser.associations.get(object);
-      if (object.isMesh && object.morphTargetInfluences && a?.meshes !== undefined) {
+      if (!object.isMesh || a?.meshes === undefined) return;
+      if (object.morphTargetInfluences) {
         const weights = avatar.weights[a.meshes];
         object.morphTargetInfluences.forEach((_, t) => { object.morphTargetInfluences[t] = weights[t] ?? 0; });
+      }
+      // kamen's UV animation offsets, on the primitive's material and its outline.
+      const index = json.meshes[a.meshes].primitives[a.primitives ?? 0]?.material;
+      const uv = avatar.uv_animation?.[index];
+      for (const material of [object.material].flat()) {
+        if (uv && material.isMToonMaterial) {
+          [material.uvAnimationScrollXOffset, material.uvAnimationScrollYOffset, material.uvAnimationRotationPhase] = uv;
+        }
       }
     });
     // MToon's uniforms (texture transforms, opacity) are uploaded by its update.

@@ -9,7 +9,7 @@ use crate::LoadError;
 use crate::budget::Budget;
 use crate::load::resolve_uri;
 use crate::model::{AlphaMode, Image, Material};
-use crate::mtoon::TextureRef;
+use crate::mtoon::{TextureRef, Wrap};
 
 /// Reads materials, decoding each image they use once.
 pub(crate) struct MaterialReader<'a> {
@@ -90,7 +90,14 @@ impl<'a> MaterialReader<'a> {
                 LoadError::Invalid(format!("a material names a missing texture: {info}"))
             })?;
         let transform = &info["extensions"]["KHR_texture_transform"];
+        let sampler = texture.sampler();
+        let wrap = |mode| match mode {
+            gltf::texture::WrappingMode::ClampToEdge => Wrap::ClampToEdge,
+            gltf::texture::WrappingMode::MirroredRepeat => Wrap::MirroredRepeat,
+            gltf::texture::WrappingMode::Repeat => Wrap::Repeat,
+        };
         Ok(TextureRef {
+            wrap: [wrap(sampler.wrap_s()), wrap(sampler.wrap_t())],
             image: self.texture_image(&texture, budget)?,
             transform: json_uv_transform(transform),
             uv_set: transform["texCoord"]

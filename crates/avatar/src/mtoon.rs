@@ -16,6 +16,19 @@ pub struct TextureRef {
     pub image: usize,
     pub transform: Mat3,
     pub uv_set: u32,
+    /// The sampler's wrapping along u and v.
+    pub wrap: [Wrap; 2],
+}
+
+/// A glTF sampler's wrapping mode.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+pub enum Wrap {
+    #[default]
+    Repeat,
+    ClampToEdge,
+    MirroredRepeat,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -31,6 +44,8 @@ pub enum OutlineWidthMode {
 /// Every MToon parameter (VRM 1.0's names and defaults; colours linear).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MToon {
+    /// The base colour texture, with its sampler (the material's `base_color_image`).
+    pub base_texture: Option<TextureRef>,
     pub shade_color: [f32; 3],
     pub shade_texture: Option<TextureRef>,
     pub shading_shift: f32,
@@ -68,6 +83,7 @@ impl Default for MToon {
     /// three-vrm's `MToonMaterial` defaults.
     fn default() -> MToon {
         MToon {
+            base_texture: None,
             shade_color: [0.0; 3],
             shade_texture: None,
             shading_shift: 0.0,
@@ -171,6 +187,7 @@ pub(crate) fn parse(
         let f = |key: &str, default: f32| number(&ext[key]).unwrap_or(default);
         let mtoon = MToon {
             shade_color: color3(&ext["shadeColorFactor"]).unwrap_or(d.shade_color),
+            base_texture: optional(&def["pbrMetallicRoughness"]["baseColorTexture"])?,
             shade_texture: optional(&ext["shadeMultiplyTexture"])?,
             shading_shift: f("shadingShiftFactor", d.shading_shift),
             shading_shift_texture: optional(&ext["shadingShiftTexture"])?,
@@ -202,7 +219,13 @@ pub(crate) fn parse(
             render_queue_offset: ext["renderQueueOffsetNumber"].as_i64().unwrap_or(0) as i32,
             normal_texture: optional(&def["normalTexture"])?,
             normal_scale: number(&def["normalTexture"]["scale"]).unwrap_or(1.0),
-            emissive: color3(&def["emissiveFactor"]).unwrap_or([0.0; 3]),
+            // KHR_materials_emissive_strength scales it (three.js's emissiveIntensity).
+            emissive: color3(&def["emissiveFactor"]).unwrap_or([0.0; 3]).map(|c| {
+                c * number(
+                    &def["extensions"]["KHR_materials_emissive_strength"]["emissiveStrength"],
+                )
+                .unwrap_or(1.0)
+            }),
             emissive_texture: optional(&def["emissiveTexture"])?,
         };
         // MToon replaces KHR_materials_unlit (exporters add it as a fallback).
@@ -348,6 +371,7 @@ fn vrm0_material(
         // An unlit material is MToon shaded entirely by its own colour.
         return Ok(MToon {
             shade_color: lit,
+            base_texture: main,
             shade_texture: main,
             transparent_with_z_write: shader == "VRM/UnlitTransparentZWrite",
             render_queue_offset,
@@ -379,6 +403,7 @@ fn vrm0_material(
         _ => OutlineWidthMode::None,
     };
     Ok(MToon {
+        base_texture: main,
         shade_color: linear(vector("_ShadeColor", [0.97, 0.81, 0.86, 1.0])),
         shade_texture: texture("_ShadeTexture")?,
         shading_shift: -shift - (1.0 - toony),
