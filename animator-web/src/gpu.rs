@@ -358,8 +358,20 @@ impl GpuAvatar {
     }
 
     pub fn render(&self, camera: &Camera, lights: &[&dyn Light], scene: &SceneLights) {
-        // Opaque first (MToon outlines after their surfaces), then blended materials — MToon
-        // ones in their render order, as three-vrm sorts them.
+        // Opaque surfaces first, then the opaque MToon materials' outlines (drawn once the depth
+        // buffer holds every surface, most of each hull is rejected before shading), then
+        // blended materials — MToon ones in their render order, each with its outline, as
+        // three-vrm sorts them.
+        let outline = |draw: &Draw, surface: &MToonSurface| {
+            if surface.has_outline() {
+                let pass = surface.pass(&self.mtoon_textures, scene, true);
+                let hull = Outlined {
+                    geometry: &draw.geometry,
+                    context: &draw.geometry.context,
+                };
+                hull.render_with_material(&pass, camera, lights);
+            }
+        };
         for transparent in [false, true] {
             let mut draws: Vec<&Draw> = self
                 .draws
@@ -367,19 +379,14 @@ impl GpuAvatar {
                 .filter(|d| self.is_transparent(d.material) == transparent)
                 .collect();
             draws.sort_by_key(|d| self.mtoon_of(d.material).map_or(0, |m| m.render_order()));
-            for draw in draws {
+            for &draw in &draws {
                 match self.mtoon_of(draw.material) {
                     Some(surface) => {
                         for pass in surface.surface_passes(&self.mtoon_textures, scene) {
                             draw.geometry.render_with_material(&pass, camera, lights);
                         }
-                        if surface.has_outline() {
-                            let outline = surface.pass(&self.mtoon_textures, scene, true);
-                            let hull = Outlined {
-                                geometry: &draw.geometry,
-                                context: &draw.geometry.context,
-                            };
-                            hull.render_with_material(&outline, camera, lights);
+                        if transparent {
+                            outline(draw, surface);
                         }
                     }
                     None => {
@@ -389,6 +396,13 @@ impl GpuAvatar {
                             .unwrap_or(&self.fallback_material);
                         draw.geometry
                             .render_with_material(material.material(), camera, lights);
+                    }
+                }
+            }
+            if !transparent {
+                for &draw in &draws {
+                    if let Some(surface) = self.mtoon_of(draw.material) {
+                        outline(draw, surface);
                     }
                 }
             }
