@@ -1,5 +1,7 @@
-//! The page: loads avatars, follows relay channels (or `?ws=` websockets), renders every
-//! animation frame, draws the panel and publishes the test hook `window.kamen`.
+//! The page: one animation frame after another, as a short sequence of stages — take what
+//! arrived (loads, files, websocket messages), pose the avatars, lay out and draw the panel,
+//! draw each avatar in its cell. Loading, feeds, the panel and the test hook live in their own
+//! modules (`slots`, `feeds`, `panel`, `hook`).
 
 use std::cell::RefCell;
 use std::rc::Rc;
@@ -7,119 +9,53 @@ use std::sync::Arc;
 
 use glam::Vec3 as GVec3;
 use kamen_avatar::face::Applied;
-use kamen_avatar::{Avatar, Config, Rig};
-use kamen_protocol::{Control, Incoming, parse_incoming};
 use three_d::*;
 use wasm_bindgen::JsCast;
-use wasm_bindgen::prelude::*;
 use web_sys::HtmlCanvasElement;
 
-use crate::catalog::CatalogEntry;
 use crate::dom::{self, Input};
 use crate::gpu::GpuAvatar;
-use crate::layout::{self, Subject};
-use crate::loader::{self, AvatarFile};
+use crate::hook::{self, requests};
+use crate::layout::{self, Rect, Shot, Subject};
 use crate::net::Connection;
 use crate::params::{self, AvatarSpec, Background, Feed, PageParams};
-
-/// Where an avatar comes from, and the feed it follows.
-#[derive(Clone)]
-enum Source {
-    Url(AvatarSpec),
-    File(web_sys::File, Feed),
-}
-
-impl Source {
-    /// The URL or file name.
-    fn label(&self) -> String {
-        match self {
-            Source::Url(spec) => spec.url.clone(),
-            Source::File(file, _) => file.name(),
-        }
-    }
-
-    fn feed(&self) -> &Feed {
-        match self {
-            Source::Url(spec) => &spec.feed,
-            Source::File(_, feed) => feed,
-        }
-    }
-
-    fn set_feed(&mut self, to: Feed) {
-        match self {
-            Source::Url(spec) => spec.feed = to,
-            Source::File(_, feed) => *feed = to,
-        }
-    }
-}
-
-/// A finished load, picked up by the frame loop: what was loaded (the relay's first avatar
-/// once resolved), the avatar and its mapping.
-struct Loaded {
-    slot: usize,
-    generation: u32,
-    result: Result<(Source, Avatar, Rig), String>,
-}
-
-/// The relay's `/api/avatars`, or why it could not be read.
-type Catalog = Result<Vec<CatalogEntry>, String>;
-
-#[derive(Default)]
-struct Stats {
-    frames: u64,
-    messages: u64,
-    /// Messages that were neither frames nor control messages (a `?ws=` server forwards
-    /// anything), and why the last one was.
-    ignored: u64,
-    last_ignored: Option<String>,
-    fps: f64,
-    frame_ms: f64,
-    update_ms: f64,
-    /// Panel (egui) layout and drawing, ms.
-    gui_ms: f64,
-    message_rate: f64,
-    latency_ms: Option<f64>,
-    last_applied: Option<(Applied, u64)>,
-    window_start_ms: f64,
-    window_frames: u64,
-    window_messages: u64,
-}
-
-struct Slot {
-    /// Kept to show the avatar again (the panel's "add") and to follow another feed.
-    source: Source,
-    avatar: Option<GpuAvatar>,
-    error: Option<String>,
-    loading: bool,
-}
+use crate::slots::{Catalog, Loaded, Slot, Source};
+use crate::stats::Stats;
 
 pub struct App {
-    context: Context,
-    canvas: HtmlCanvasElement,
-    renderer: String,
+    pub(crate) context: Context,
+    pub(crate) canvas: HtmlCanvasElement,
+    pub(crate) renderer: String,
     /// Whether the canvas is multisampled.
-    antialias: bool,
-    camera: Camera,
-    control: OrbitControl,
-    gui: Option<GUI>,
-    input: Rc<RefCell<Input>>,
-    slots: Vec<Slot>,
-    generation: u32,
-    loads: Rc<RefCell<Vec<Loaded>>>,
-    catalog: Rc<RefCell<Option<Catalog>>>,
+    pub(crate) antialias: bool,
+    /// The orbit the pointer steers (see [`App::camera`]) and its control.
+    pub(crate) orbit: Camera,
+    pub(crate) control: OrbitControl,
+    /// How each loaded avatar is shown, in the order of the slots that hold one.
+    pub(crate) shots: Vec<Shot>,
+    pub(crate) gui: Option<GUI>,
+    /// The panel's rectangle on the page when it is open (CSS pixels).
+    pub(crate) panel_rect: Option<Rect>,
+    /// Whether the panel starts open: not on narrow or touch screens.
+    pub(crate) panel_open: bool,
+    pub(crate) input: Rc<RefCell<Input>>,
+    pub(crate) slots: Vec<Slot>,
+    pub(crate) generation: u32,
+    pub(crate) loads: Rc<RefCell<Vec<Loaded>>>,
+    pub(crate) catalog: Rc<RefCell<Option<Catalog>>>,
     /// The relay's `/api/backgrounds` (names); empty until it arrived or when it failed.
-    backgrounds: Rc<RefCell<Vec<String>>>,
-    connections: Vec<Connection>,
-    params: PageParams,
-    page_errors: Vec<String>,
-    shown_errors: Vec<String>,
-    front_light: f32,
-    back_light: f32,
-    background: String,
-    channel_edit: String,
-    stats: Stats,
-    last_frame_ms: f64,
-    relayout: bool,
+    pub(crate) backgrounds: Rc<RefCell<Vec<String>>>,
+    pub(crate) connections: Vec<Connection>,
+    pub(crate) params: PageParams,
+    pub(crate) page_errors: Vec<String>,
+    pub(crate) shown_errors: Vec<String>,
+    pub(crate) front_light: f32,
+    pub(crate) back_light: f32,
+    pub(crate) background: String,
+    pub(crate) channel_edit: String,
+    pub(crate) stats: Stats,
+    pub(crate) last_frame_ms: f64,
+    pub(crate) relayout: bool,
 }
 
 fn page_params() -> PageParams {
@@ -182,8 +118,9 @@ fn create_context(
     attributes.set_alpha(true);
     attributes.set_antialias(antialias);
     attributes.set_premultiplied_alpha(true);
-    // Lets tests and screenshots read the canvas after the frame.
-    attributes.set_preserve_drawing_buffer(true);
+    // Not preserved: preserving makes the browser copy every frame (on software GL a full
+    // readback, ~45 ms a frame at 1280×720). Screenshots and tests read the canvas as shown.
+    attributes.set_preserve_drawing_buffer(false);
     let gl: web_sys::WebGl2RenderingContext = canvas
         .get_context_with_context_options("webgl2", &attributes)
         .map_err(|e| format!("cannot create a WebGL2 context: {e:?}"))?
@@ -196,41 +133,6 @@ fn create_context(
     let gl = Arc::new(glow::Context::from_webgl2_context(gl));
     let context = Context::from_gl_context(gl).map_err(|e| format!("cannot start three-d: {e}"))?;
     Ok((context, renderer, antialias))
-}
-
-async fn load_avatar(source: Source, budget_bytes: u64) -> Result<(Source, Avatar, Rig), String> {
-    let label = source.label();
-    let (avatar, config_url, optional_config) = match &source {
-        Source::File(file, _) => {
-            let avatar = loader::load(AvatarFile::Dropped(file), &label, budget_bytes).await?;
-            (avatar, None, false)
-        }
-        Source::Url(spec) => {
-            let is_default = spec.url == params::DEFAULT_AVATAR;
-            let url = dom::resolve_url(&spec.url, ".");
-            let avatar = loader::load(AvatarFile::Url(&url), &label, budget_bytes).await?;
-            let (config, optional) = match spec.config.clone() {
-                Some(c) => (Some(c), false),
-                None if is_default => (Some(params::DEFAULT_CONFIG.to_string()), true),
-                None => (None, false),
-            };
-            (avatar, config, optional)
-        }
-    };
-    let config = match config_url {
-        Some(url) => {
-            let text = if optional_config {
-                dom::fetch_optional_text(&url).await?
-            } else {
-                Some(dom::fetch_text(&url).await?)
-            };
-            text.map(|t| Config::parse(&t).map_err(|e| format!("{url}: {e}")))
-                .transpose()?
-        }
-        None => None,
-    };
-    let rig = Rig::new(&avatar, config.as_ref()).map_err(|e| format!("{label}: {e}"))?;
-    Ok((source, avatar, rig))
 }
 
 impl App {
@@ -264,11 +166,12 @@ impl App {
             Background::Image(name) => name.clone(),
         };
         dom::set_page_background(&params.background.css());
-        let viewport = Viewport::new_at_origo(canvas.width().max(1), canvas.height().max(1));
-        let camera = Camera::new_perspective(
-            viewport,
-            vec3(0.0, 1.5, 1.0),
-            vec3(0.0, 1.5, 0.0),
+        // The orbit the mouse and fingers steer, applied to every avatar's own camera: it
+        // starts one unit in front of its target.
+        let orbit = Camera::new_perspective(
+            Viewport::new_at_origo(1, 1),
+            vec3(0.0, 0.0, 1.0),
+            vec3(0.0, 0.0, 0.0),
             vec3(0.0, 1.0, 0.0),
             degrees(35.0),
             0.01,
@@ -276,14 +179,17 @@ impl App {
         );
         let gui = params.gui.then(|| GUI::new(&context));
         let mut app = App {
-            control: OrbitControl::new(vec3(0.0, 1.5, 0.0), 0.1, 20.0),
+            control: OrbitControl::new(vec3(0.0, 0.0, 0.0), 0.2, 6.0),
+            orbit,
+            shots: Vec::new(),
+            panel_rect: None,
+            panel_open: !dom::is_narrow_or_touch(),
             channel_edit: params.channel.clone(),
             page_errors: params.errors.clone(),
             context,
             canvas,
             renderer,
             antialias,
-            camera,
             gui,
             input,
             slots: Vec::new(),
@@ -313,157 +219,114 @@ impl App {
         Ok(app)
     }
 
-    fn fetch_catalog(&self) {
-        let catalog = self.catalog.clone();
-        wasm_bindgen_futures::spawn_local(async move {
-            let result = match dom::fetch_text("/api/avatars").await {
-                Ok(text) => serde_json::from_str::<Vec<CatalogEntry>>(&text)
-                    .map_err(|e| format!("/api/avatars: {e}")),
-                Err(e) => Err(e),
-            };
-            *catalog.borrow_mut() = Some(result);
-        });
-        let backgrounds = self.backgrounds.clone();
-        wasm_bindgen_futures::spawn_local(async move {
-            // Only the panel's menu needs them: without the list, names can still be typed.
-            if let Ok(names) = dom::fetch_text("/api/backgrounds")
-                .await
-                .and_then(|t| serde_json::from_str::<Vec<String>>(&t).map_err(|e| e.to_string()))
-            {
-                *backgrounds.borrow_mut() = names;
-            }
-        });
-    }
+    /// One animation frame.
+    pub fn frame(&mut self) {
+        let start = dom::now_ms();
+        self.stats.frame_started(start, start - self.last_frame_ms);
+        self.last_frame_ms = start;
 
-    /// Replaces the shown avatars and starts loading them.
-    fn show(&mut self, sources: Vec<Source>) {
-        self.generation += 1;
-        self.slots.clear();
-        for source in sources {
-            self.add(source);
+        self.take_requests();
+        self.take_loads();
+        self.resize();
+        self.receive();
+        let receive_end = dom::now_ms();
+        self.stats.stages.receive.add(receive_end - start);
+
+        self.update_avatars();
+        let update_end = dom::now_ms();
+        self.stats.stages.update.add(update_end - receive_end);
+
+        let mut events: Vec<Event> = self.input.borrow_mut().events.drain(..).collect();
+        let actions = self.update_panel(&mut events, start);
+        self.act(actions);
+        self.control.handle_events(&mut self.orbit, &mut events);
+        if self.relayout {
+            self.relayout = false;
+            self.layout();
         }
-    }
+        let panel_end = dom::now_ms();
+        self.stats.stages.panel.add(panel_end - update_end);
 
-    /// Shows one more avatar beside the others (which stay as they are) and starts loading it.
-    fn add(&mut self, source: Source) {
-        let slot = self.slots.len();
-        self.slots.push(Slot {
-            source: source.clone(),
-            avatar: None,
-            error: None,
-            loading: true,
-        });
-        self.sync_connections();
-        let loads = self.loads.clone();
-        let generation = self.generation;
-        let budget = self.params.load_budget_bytes;
-        wasm_bindgen_futures::spawn_local(async move {
-            let result = load_avatar(source, budget).await;
-            loads.borrow_mut().push(Loaded {
-                slot,
-                generation,
-                result,
-            });
-        });
-    }
-
-    /// One connection per feed some avatar follows.
-    fn sync_connections(&mut self) {
-        let mut wanted: Vec<Feed> = self.slots.iter().map(|s| s.source.feed().clone()).collect();
-        wanted.sort();
-        wanted.dedup();
-        self.connections.retain(|c| wanted.contains(&c.feed));
-        for feed in wanted {
-            if !self.connections.iter().any(|c| c.feed == feed) {
-                self.connections.push(Connection::open(&feed));
-            }
+        self.render();
+        let drawn = self.slots.iter().any(|s| s.avatar.is_some());
+        if drawn && self.stats.first_frame_ms.is_none() && self.slots.iter().all(|s| !s.loading) {
+            self.stats.first_frame_ms = Some(dom::now_ms());
         }
+        hook::capture::deliver(&self.context, self.canvas.width(), self.canvas.height());
+        let render_end = dom::now_ms();
+        self.stats.stages.render.add(render_end - panel_end);
+
+        self.show_messages();
+        self.stats.stages.total.add(dom::now_ms() - start);
     }
 
-    fn take_loads(&mut self) {
-        let loads: Vec<Loaded> = self.loads.borrow_mut().drain(..).collect();
-        for load in loads {
-            if load.generation != self.generation {
-                continue;
-            }
-            let Some(slot) = self.slots.get_mut(load.slot) else {
-                continue;
-            };
-            slot.loading = false;
-            match load.result {
-                Ok((mut source, avatar, rig)) => {
-                    // The feed may have changed while it loaded: the slot's is the current one.
-                    source.set_feed(slot.source.feed().clone());
-                    let label = source.label();
-                    slot.source = source;
-                    match GpuAvatar::new(&self.context, avatar, rig) {
-                        Ok(mut gpu) => {
-                            gpu.timeline.smoothing = self.params.smoothing;
-                            slot.avatar = Some(gpu);
-                            self.relayout = true;
-                        }
-                        Err(e) => slot.error = Some(format!("{label}: {e}")),
-                    }
-                }
-                Err(e) => {
-                    let missing_default = self.params.default_avatar
-                        && slot.source.label() == params::DEFAULT_AVATAR
-                        && e.contains("HTTP 404");
-                    if missing_default {
-                        self.show_first_catalog_avatar();
-                        return;
-                    }
-                    slot.error = Some(e);
-                }
-            }
+    /// Files dropped on the page replace the avatars; `kamenAdd(url)` adds one.
+    fn take_requests(&mut self) {
+        let dropped: Vec<web_sys::File> = self.input.borrow_mut().dropped.drain(..).collect();
+        if let Some(file) = dropped.into_iter().next() {
+            let feed = self.params.default_feed();
+            self.show(vec![Source::File(file, feed)]);
         }
-    }
-
-    /// The default avatar is not on the relay yet: show the first one it has, when it has any.
-    fn show_first_catalog_avatar(&mut self) {
-        let loads = self.loads.clone();
-        self.generation += 1;
-        let generation = self.generation;
-        let feed = self.params.default_feed();
-        let budget = self.params.load_budget_bytes;
-        self.slots = vec![Slot {
-            source: Source::Url(AvatarSpec {
-                url: "(first avatar of /api/avatars)".into(),
-                feed: feed.clone(),
+        for url in requests::take_added() {
+            let spec = AvatarSpec {
+                url,
+                feed: self.params.default_feed(),
                 config: None,
-            }),
-            avatar: None,
-            error: None,
-            loading: true,
-        }];
-        wasm_bindgen_futures::spawn_local(async move {
-            let result = async {
-                let text = dom::fetch_text("/api/avatars").await?;
-                let list: Vec<CatalogEntry> =
-                    serde_json::from_str(&text).map_err(|e| format!("/api/avatars: {e}"))?;
-                let first = list.first().ok_or_else(|| {
-                    format!(
-                        "{} is missing and the relay lists no avatars: pass ?avatar=URL",
-                        params::DEFAULT_AVATAR
-                    )
-                })?;
-                let spec = AvatarSpec {
-                    url: first.url.clone(),
-                    feed,
-                    config: first.config(),
-                };
-                load_avatar(Source::Url(spec), budget).await
-            }
-            .await;
-            loads.borrow_mut().push(Loaded {
-                slot: 0,
-                generation,
-                result,
-            });
-        });
+            };
+            self.add(Source::Url(spec));
+        }
     }
 
-    fn layout(&mut self) {
+    /// Poses every avatar for now (uploads the morphed vertices and joints that changed).
+    fn update_avatars(&mut self) {
+        let now_us = dom::epoch_us();
+        let mut newest: Option<Applied> = None;
+        for a in self.slots.iter_mut().filter_map(|s| s.avatar.as_mut()) {
+            a.update(now_us);
+            if let Some(applied) = a.timeline.applied()
+                && newest.is_none_or(|n| applied.t_us > n.t_us)
+            {
+                newest = Some(applied);
+            }
+        }
+        if let Some(applied) = newest
+            && self.stats.last_applied.is_none_or(|(a, _)| a != applied)
+        {
+            self.stats.last_applied = Some((applied, now_us));
+            self.stats.latency_ms = Some(now_us.saturating_sub(applied.t_us) as f64 / 1000.0);
+        }
+    }
+
+    /// Lays out the panel (when shown) and returns what was clicked; a moved or resized panel
+    /// lays the avatars out again in the room it leaves.
+    fn update_panel(&mut self, events: &mut [Event], now_ms: f64) -> Vec<crate::panel::Action> {
+        let mut actions = Vec::new();
+        let Some(mut gui) = self.gui.take() else {
+            return actions;
+        };
+        let viewport = Viewport::new_at_origo(self.canvas.width(), self.canvas.height());
+        let mut panel_rect = None;
+        gui.update(events, now_ms, viewport, dom::pixel_ratio() as f32, |ui| {
+            let (a, rect) = self.panel(ui);
+            actions = a;
+            panel_rect = rect;
+        });
+        self.gui = Some(gui);
+        let moved = match (panel_rect, self.panel_rect) {
+            (Some(a), Some(b)) => {
+                (a.x - b.x).abs() + (a.y - b.y).abs() + (a.w - b.w).abs() + (a.h - b.h).abs() > 2.0
+            }
+            (a, b) => a.is_some() != b.is_some(),
+        };
+        if moved {
+            self.panel_rect = panel_rect;
+            self.relayout = true;
+        }
+        actions
+    }
+
+    /// Each avatar's cell and camera in the part of the page the panel leaves free.
+    pub(crate) fn layout(&mut self) {
         let subjects: Vec<Subject> = self
             .slots
             .iter()
@@ -482,25 +345,17 @@ impl App {
                 }
             })
             .collect();
-        if subjects.is_empty() {
-            return;
-        }
-        let aspect = self.canvas.width() as f32 / self.canvas.height().max(1) as f32;
-        let framing = layout::frame(&subjects, aspect);
+        let page = Rect {
+            x: 0.0,
+            y: 0.0,
+            w: self.canvas.client_width().max(1) as f32,
+            h: self.canvas.client_height().max(1) as f32,
+        };
+        self.shots = layout::frame(&subjects, layout::free_area(page, self.panel_rect));
         let avatars = self.slots.iter_mut().filter_map(|s| s.avatar.as_mut());
-        for (avatar, placement) in avatars.zip(&framing.placements) {
-            avatar.placement = *placement;
+        for (avatar, shot) in avatars.zip(&self.shots) {
+            avatar.placement = shot.placement;
         }
-        let (e, t) = (framing.eye, framing.target);
-        self.camera.set_view(
-            vec3(e.x, e.y, e.z),
-            vec3(t.x, t.y, t.z),
-            vec3(0.0, 1.0, 0.0),
-        );
-        self.camera
-            .set_perspective_projection(degrees(framing.fov_deg), 0.01, 100.0);
-        let distance = (e - t).length();
-        self.control = OrbitControl::new(vec3(t.x, t.y, t.z), distance * 0.2, distance * 6.0);
     }
 
     fn resize(&mut self) {
@@ -514,335 +369,44 @@ impl App {
             self.canvas.set_height(h);
             self.relayout = true;
         }
-        self.camera.set_viewport(Viewport::new_at_origo(w, h));
     }
 
-    fn receive(&mut self) {
-        for connection in &self.connections {
-            let messages: Vec<(String, u64)> =
-                connection.link.borrow_mut().inbox.drain(..).collect();
-            for (text, now_us) in messages {
-                let feed = &connection.feed;
-                match parse_incoming(&text) {
-                    Ok(Incoming::Frame(frame)) => {
-                        self.stats.messages += 1;
-                        deliver(&mut self.slots, feed, frame.seq, frame.t_us, now_us, |t| {
-                            t.push(&frame, now_us)
-                        });
-                    }
-                    Ok(Incoming::Thesis(legacy)) => {
-                        // No sequence number nor timestamp: the arrival stands for both.
-                        self.stats.messages += 1;
-                        let seq = self.stats.messages;
-                        deliver(&mut self.slots, feed, seq, now_us, now_us, |t| {
-                            t.push_thesis(&legacy, seq, now_us)
-                        });
-                    }
-                    Ok(Incoming::Control(control)) => {
-                        let publisher = match control {
-                            Control::Welcome { publisher, .. } => publisher,
-                            Control::PublisherGone { .. } => false,
-                            Control::PublisherBack { .. } => true,
-                        };
-                        connection.link.borrow_mut().publisher = Some(publisher);
-                    }
-                    Err(e) => {
-                        self.stats.ignored += 1;
-                        // Logged at 1, 2, 4, 8, … so a stream of garbage cannot flood the console.
-                        if self.stats.ignored.is_power_of_two() {
-                            web_sys::console::warn_1(
-                                &format!(
-                                    "kamen: ignored a message from {} ({} so far): {e}",
-                                    feed.describe(),
-                                    self.stats.ignored
-                                )
-                                .into(),
-                            );
-                        }
-                        self.stats.last_ignored = Some(e.to_string());
-                    }
-                }
-            }
-        }
+    /// The camera of `shot` as the orbit turns and zooms it, on its cell of the canvas.
+    pub(crate) fn camera(&self, shot: &Shot) -> Camera {
+        let (eye, target) = self.orbited(shot);
+        let ratio = dom::pixel_ratio() as f32;
+        let css_h = self.canvas.client_height() as f32;
+        let c = shot.cell;
+        let viewport = Viewport {
+            x: (c.x * ratio).round() as i32,
+            y: ((css_h - c.y - c.h) * ratio).round() as i32,
+            width: (c.w * ratio).round().max(1.0) as u32,
+            height: (c.h * ratio).round().max(1.0) as u32,
+        };
+        let up = self.orbit.up();
+        Camera::new_perspective(
+            viewport,
+            vec3(eye.x, eye.y, eye.z),
+            vec3(target.x, target.y, target.z),
+            up,
+            degrees(shot.fov_deg),
+            0.01,
+            100.0,
+        )
     }
 
-    fn notice(&self) -> Option<String> {
-        let now = dom::now_ms();
-        let mut parts = Vec::new();
-        for c in &self.connections {
-            let link = c.link.borrow();
-            let to = match &c.feed {
-                Feed::Channel(channel) => format!("the relay (channel {channel})"),
-                Feed::Url(url) => url.clone(),
-            };
-            if link.gave_up() {
-                let why = link
-                    .last_close
-                    .as_deref()
-                    .unwrap_or("refused by the browser");
-                parts.push(format!("Cannot connect to {to}: {why}"));
-            } else if !link.connected {
-                let retry = link
-                    .retry_at_ms
-                    .map(|t| {
-                        format!(
-                            " — reconnecting in {:.0} s",
-                            ((t - now) / 1000.0).max(0.0).ceil()
-                        )
-                    })
-                    .unwrap_or_else(|| " — connecting…".into());
-                if link.ever_connected {
-                    parts.push(format!(
-                        "Connection to {to} lost{retry}; the avatar holds its last pose."
-                    ));
-                } else {
-                    parts.push(format!("Not connected to {to}{retry}"));
-                }
-            } else if link.publisher == Some(false) {
-                parts.push(format!(
-                    "No tracker is publishing on {} yet.",
-                    c.feed.describe()
-                ));
-            }
-        }
-        (!parts.is_empty()).then(|| parts.join("\n"))
+    /// `shot`'s eye and target after the orbit's turn and zoom.
+    pub(crate) fn orbited(&self, shot: &Shot) -> (GVec3, GVec3) {
+        let p = self.orbit.position();
+        let dir = GVec3::new(p.x, p.y, p.z);
+        let turn = glam::Quat::from_rotation_arc(GVec3::Z, dir.normalize_or(GVec3::Z));
+        let eye = shot.target + turn * (shot.eye - shot.target) * dir.length();
+        (eye, shot.target)
     }
 
-    fn errors(&self) -> Vec<String> {
-        let mut errors = self.page_errors.clone();
-        errors.extend(self.slots.iter().filter_map(|s| s.error.clone()));
-        errors
-    }
-
-    fn panel(&mut self, ui: &mut egui::Ui) -> Vec<Action> {
-        let mut actions = Vec::new();
-        egui::Window::new("kamen")
-            .anchor(egui::Align2::RIGHT_TOP, [-8.0, 8.0])
-            .default_open(true)
-            .resizable(false)
-            .show(ui.ctx(), |ui| {
-                ui.heading("Avatars");
-                for s in &self.slots {
-                    let status = match (&s.avatar, &s.error, s.loading) {
-                        (Some(a), _, _) => format!(
-                            "{} · {} bones, {} morphs driven",
-                            a.avatar.format_label(),
-                            a.driven_nodes.len(),
-                            a.driven_targets.len()
-                        ),
-                        (_, Some(_), _) => "error (see message)".into(),
-                        _ => "loading…".into(),
-                    };
-                    ui.label(format!(
-                        "{} @{}",
-                        short(&s.source.label()),
-                        s.source.feed().name()
-                    ));
-                    ui.small(status);
-                }
-                ui.collapsing("Relay's avatars", |ui| match &*self.catalog.borrow() {
-                    None => {
-                        ui.label("loading /api/avatars…");
-                    }
-                    Some(Err(e)) => {
-                        ui.label(e.as_str());
-                    }
-                    Some(Ok(list)) if list.is_empty() => {
-                        ui.label("none");
-                    }
-                    Some(Ok(list)) => {
-                        for entry in list {
-                            ui.horizontal(|ui| {
-                                ui.label(entry.name.as_str());
-                                if ui.button("show").clicked() {
-                                    actions.push(Action::Show(entry.clone(), false));
-                                }
-                                if ui.button("add").clicked() {
-                                    actions.push(Action::Show(entry.clone(), true));
-                                }
-                            });
-                        }
-                    }
-                });
-                ui.small("Drop a .glb or .vrm file on the page to show it.");
-                ui.separator();
-                ui.heading("Scene");
-                let before = self.background.clone();
-                egui::ComboBox::from_label("background")
-                    .selected_text(self.background.clone())
-                    .show_ui(ui, |ui| {
-                        let generated = self.backgrounds.borrow();
-                        let fixed = ["default", "transparent", "#000000", "#ffffff", "#00b140"];
-                        for b in fixed
-                            .into_iter()
-                            .chain(generated.iter().map(String::as_str))
-                        {
-                            ui.selectable_value(&mut self.background, b.to_string(), b);
-                        }
-                    });
-                ui.horizontal(|ui| {
-                    ui.label("image");
-                    ui.text_edit_singleline(&mut self.background);
-                });
-                if self.background != before
-                    && let Ok(b) = Background::parse(&self.background)
-                {
-                    dom::set_page_background(&b.css());
-                }
-                ui.add(egui::Slider::new(&mut self.front_light, 0.0..=5.0).text("front light"));
-                ui.add(egui::Slider::new(&mut self.back_light, 0.0..=5.0).text("back light"));
-                if ui.button("reframe").clicked() {
-                    self.relayout = true;
-                }
-                ui.separator();
-                ui.heading("Connection");
-                ui.horizontal(|ui| {
-                    ui.label("channel");
-                    ui.text_edit_singleline(&mut self.channel_edit);
-                    if ui.button("follow").clicked() {
-                        actions.push(Action::Channel(self.channel_edit.clone()));
-                    }
-                });
-                for c in &self.connections {
-                    let link = c.link.borrow();
-                    let state = match (link.connected, link.publisher) {
-                        (true, Some(true)) => "connected, tracker live",
-                        (true, Some(false)) => "connected, no tracker",
-                        (true, None) => "connected",
-                        (false, _) => "disconnected",
-                    };
-                    ui.label(format!("{}: {state}", c.feed.describe()));
-                }
-                let s = &self.stats;
-                ui.label(format!(
-                    "{:.0} FPS · frame {:.1} ms · update {:.2} ms",
-                    s.fps, s.frame_ms, s.update_ms
-                ));
-                if let Some(why) = &s.last_ignored {
-                    ui.small(format!("{} messages ignored, the last: {why}", s.ignored));
-                }
-                ui.label(format!(
-                    "{:.0} messages/s · latency {}",
-                    s.message_rate,
-                    s.latency_ms.map_or("–".into(), |l| format!("{l:.0} ms"))
-                ));
-                ui.small(format!(
-                    "{} · MSAA {}",
-                    self.renderer,
-                    if self.antialias { "on" } else { "off" }
-                ));
-            });
-        actions
-    }
-
-    fn act(&mut self, actions: Vec<Action>) {
-        for action in actions {
-            match action {
-                Action::Show(entry, add) => {
-                    let spec = AvatarSpec {
-                        url: entry.url.clone(),
-                        feed: self.params.default_feed(),
-                        config: entry.config(),
-                    };
-                    if add {
-                        self.add(Source::Url(spec));
-                    } else {
-                        self.show(vec![Source::Url(spec)]);
-                    }
-                }
-                Action::Channel(channel) => {
-                    let pairs = [("channel".to_string(), channel.clone())];
-                    let parsed = params::parse(&pairs);
-                    if parsed.errors.is_empty() {
-                        // Following a relay channel leaves any `?ws=` websocket.
-                        self.params.channel = parsed.channel;
-                        self.params.ws = None;
-                        let feed = self.params.default_feed();
-                        for s in &mut self.slots {
-                            s.source.set_feed(feed.clone());
-                            if let Some(a) = &mut s.avatar {
-                                // Another sender: its clock, pacing and groups start afresh.
-                                let smoothing = a.timeline.smoothing;
-                                a.timeline = kamen_avatar::Timeline::default();
-                                a.timeline.smoothing = smoothing;
-                            }
-                        }
-                        self.sync_connections();
-                    }
-                }
-            }
-        }
-    }
-
-    /// One animation frame.
-    pub fn frame(&mut self) {
-        let start = dom::now_ms();
-        let dt = start - self.last_frame_ms;
-        self.last_frame_ms = start;
-        self.stats.frames += 1;
-        self.stats.frame_ms += (dt - self.stats.frame_ms) * 0.1;
-
-        let dropped: Vec<web_sys::File> = self.input.borrow_mut().dropped.drain(..).collect();
-        if let Some(file) = dropped.into_iter().next() {
-            let feed = self.params.default_feed();
-            self.show(vec![Source::File(file, feed)]);
-        }
-        for url in requests::take_added() {
-            let spec = AvatarSpec {
-                url,
-                feed: self.params.default_feed(),
-                config: None,
-            };
-            self.add(Source::Url(spec));
-        }
-        self.take_loads();
-        self.resize();
-        if self.relayout {
-            self.relayout = false;
-            self.layout();
-        }
-        self.receive();
-
-        let update_start = dom::now_ms();
-        let now_us = dom::epoch_us();
-        let mut newest: Option<Applied> = None;
-        for a in self.slots.iter_mut().filter_map(|s| s.avatar.as_mut()) {
-            a.update(now_us);
-            if let Some(applied) = a.timeline.applied()
-                && newest.is_none_or(|n| applied.t_us > n.t_us)
-            {
-                newest = Some(applied);
-            }
-        }
-        let update_ms = dom::now_ms() - update_start;
-        self.stats.update_ms += (update_ms - self.stats.update_ms) * 0.1;
-        if let Some(applied) = newest
-            && self.stats.last_applied.is_none_or(|(a, _)| a != applied)
-        {
-            self.stats.last_applied = Some((applied, now_us));
-            self.stats.latency_ms = Some(now_us.saturating_sub(applied.t_us) as f64 / 1000.0);
-        }
-
-        let mut events: Vec<Event> = self.input.borrow_mut().events.drain(..).collect();
-        let viewport = self.camera.viewport();
-        let mut actions = Vec::new();
-        let gui_start = dom::now_ms();
-        if let Some(mut gui) = self.gui.take() {
-            gui.update(
-                &mut events,
-                start,
-                viewport,
-                dom::pixel_ratio() as f32,
-                |ui| {
-                    actions = self.panel(ui);
-                },
-            );
-            self.gui = Some(gui);
-        }
-        let gui_update_ms = dom::now_ms() - gui_start;
-        self.act(actions);
-        self.control.handle_events(&mut self.camera, &mut events);
-
+    /// Clears the canvas, draws each avatar in its cell, then the panel.
+    fn render(&self) {
+        let (w, h) = (self.canvas.width(), self.canvas.height());
         let ambient = AmbientLight::new(&self.context, 0.35, Srgba::WHITE);
         let front = DirectionalLight::new(
             &self.context,
@@ -857,289 +421,55 @@ impl App {
             vec3(0.4, -0.3, 1.0),
         );
         let lights: [&dyn Light; 3] = [&ambient, &front, &back];
-        let screen = RenderTarget::screen(&self.context, viewport.width, viewport.height);
+        let screen = RenderTarget::screen(&self.context, w, h);
         screen.clear(ClearState::color_and_depth(0.0, 0.0, 0.0, 0.0, 1.0));
-        let camera = &self.camera;
-        let slots = &self.slots;
+        let avatars = self.slots.iter().filter_map(|s| s.avatar.as_ref());
         let _ = screen.write::<RendererError>(|| {
-            for a in slots.iter().filter_map(|s| s.avatar.as_ref()) {
-                a.render(camera, &lights);
+            for (a, shot) in avatars.zip(&self.shots) {
+                a.render(&self.camera(shot), &lights);
             }
             Ok(())
         });
         if let Some(gui) = &self.gui {
-            let render_start = dom::now_ms();
             let _ = screen.write(|| gui.render());
-            let gui_ms = gui_update_ms + dom::now_ms() - render_start;
-            self.stats.gui_ms += (gui_ms - self.stats.gui_ms) * 0.1;
         }
+    }
 
-        let elapsed = start - self.stats.window_start_ms;
-        if elapsed >= 1000.0 {
-            let s = &mut self.stats;
-            s.fps = (s.frames - s.window_frames) as f64 * 1000.0 / elapsed;
-            s.message_rate = (s.messages - s.window_messages) as f64 * 1000.0 / elapsed;
-            s.window_start_ms = start;
-            s.window_frames = s.frames;
-            s.window_messages = s.messages;
-        }
+    /// The notice and the error lines on the page.
+    fn show_messages(&mut self) {
         let notice = self.notice();
         dom::set_notice(notice.as_deref());
         let errors = self.errors();
         if errors != self.shown_errors {
             dom::show_errors(&errors);
-            self.shown_errors = errors.clone();
+            self.shown_errors = errors;
         }
-        self.publish_hook(notice, &errors);
     }
 
-    fn publish_hook(&self, notice: Option<String>, errors: &[String]) {
-        let hook = js_sys::Object::new();
-        let set = |o: &js_sys::Object, k: &str, v: JsValue| {
-            let _ = js_sys::Reflect::set(o, &k.into(), &v);
+    pub(crate) fn errors(&self) -> Vec<String> {
+        let mut errors = self.page_errors.clone();
+        errors.extend(self.slots.iter().filter_map(|s| s.error.clone()));
+        errors
+    }
+
+    /// The head's square on the page, CSS pixels `[x, y, width, height]`, of the avatar in
+    /// `slot`.
+    pub(crate) fn head_rect(&self, a: &GpuAvatar, slot: usize) -> [f64; 4] {
+        let index = self.slots[..slot]
+            .iter()
+            .filter(|s| s.avatar.is_some())
+            .count();
+        let Some(shot) = self.shots.get(index) else {
+            return [0.0; 4];
         };
-        let s = &self.stats;
-        set(&hook, "fps", s.fps.into());
-        set(&hook, "frames", (s.frames as f64).into());
-        set(&hook, "messages", (s.messages as f64).into());
-        set(&hook, "ignored", (s.ignored as f64).into());
-        let connected = !self.connections.is_empty()
-            && self.connections.iter().all(|c| c.link.borrow().connected);
-        set(&hook, "connected", connected.into());
-        set(&hook, "channel", self.params.channel.as_str().into());
-        set(
-            &hook,
-            "ws",
-            self.params
-                .ws
-                .as_deref()
-                .map_or(JsValue::NULL, JsValue::from),
-        );
-        set(&hook, "renderer", self.renderer.as_str().into());
-        set(&hook, "antialias", self.antialias.into());
-        set(&hook, "frame_ms", s.frame_ms.into());
-        set(&hook, "update_ms", s.update_ms.into());
-        set(&hook, "gui_ms", s.gui_ms.into());
-        set(&hook, "message_rate", s.message_rate.into());
-        set(
-            &hook,
-            "latency_ms",
-            s.latency_ms.map_or(JsValue::NULL, JsValue::from),
-        );
-        set(&hook, "notice", notice.map_or(JsValue::NULL, |n| n.into()));
-        let ready = self.slots.iter().all(|slot| !slot.loading);
-        set(&hook, "ready", ready.into());
-        set(
-            &hook,
-            "errors",
-            errors
-                .iter()
-                .map(|e| JsValue::from(e.as_str()))
-                .collect::<js_sys::Array>()
-                .into(),
-        );
-        set(
-            &hook,
-            "canvas",
-            js_sys::Array::of2(&self.canvas.width().into(), &self.canvas.height().into()).into(),
-        );
-        if let Some((applied, at_us)) = s.last_applied {
-            let last = js_sys::Object::new();
-            set(&last, "seq", (applied.seq as f64).into());
-            set(&last, "t_us", (applied.t_us as f64).into());
-            set(&last, "applied_us", (at_us as f64).into());
-            set(&hook, "last_applied", last.into());
-        } else {
-            set(&hook, "last_applied", JsValue::NULL);
-        }
-        let avatars = js_sys::Array::new();
-        for slot in &self.slots {
-            let o = js_sys::Object::new();
-            set(&o, "url", slot.source.label().into());
-            let (channel, ws) = match slot.source.feed() {
-                Feed::Channel(c) => (JsValue::from(c.as_str()), JsValue::NULL),
-                Feed::Url(u) => (JsValue::NULL, JsValue::from(u.as_str())),
-            };
-            set(&o, "channel", channel);
-            set(&o, "ws", ws);
-            set(&o, "loaded", slot.avatar.is_some().into());
-            set(
-                &o,
-                "error",
-                slot.error.as_deref().map_or(JsValue::NULL, JsValue::from),
-            );
-            if let Some(a) = &slot.avatar {
-                let bones = js_sys::Object::new();
-                for &n in &a.driven_nodes {
-                    let q = a.pose.rotations[n];
-                    let v: js_sys::Array = [q.x, q.y, q.z, q.w]
-                        .iter()
-                        .map(|&x| JsValue::from(x))
-                        .collect();
-                    set(&bones, &a.avatar.nodes[n].name, v.into());
-                }
-                set(&o, "bones", bones.into());
-                let morphs = js_sys::Object::new();
-                for &(mesh, target) in &a.driven_targets {
-                    let name = &a.avatar.meshes[mesh].target_names[target];
-                    set(&morphs, name, a.pose.weights[mesh][target].into());
-                }
-                set(&o, "morphs", morphs.into());
-                set(&o, "format", a.avatar.format_label().into());
-                set(
-                    &o,
-                    "mapping",
-                    a.rig
-                        .summary
-                        .iter()
-                        .map(|s| JsValue::from(s.as_str()))
-                        .collect::<js_sys::Array>()
-                        .into(),
-                );
-                let rect = self.head_rect(a);
-                set(
-                    &o,
-                    "head_rect",
-                    rect.iter()
-                        .map(|&x| JsValue::from(x))
-                        .collect::<js_sys::Array>()
-                        .into(),
-                );
-            }
-            avatars.push(&o);
-        }
-        set(&hook, "avatars", avatars.into());
-        let _ = js_sys::Reflect::set(&dom::window(), &"kamen".into(), &hook);
-    }
-
-    /// The head's square on the page, CSS pixels `[x, y, width, height]`.
-    fn head_rect(&self, a: &GpuAvatar) -> [f64; 4] {
-        let c = a.head_position();
-        let r = a.head_radius();
-        let view_projection = self.camera.projection() * self.camera.view();
-        let project = |p: GVec3| {
-            let clip = view_projection * vec4(p.x, p.y, p.z, 1.0);
-            (clip.x / clip.w, clip.y / clip.w)
+        let (eye, target) = self.orbited(shot);
+        let seen = Shot {
+            eye,
+            target,
+            ..shot.clone()
         };
-        let up = self.camera.up();
-        let (cx, cy) = project(c);
-        let (_, ty) = project(c + GVec3::new(up.x, up.y, up.z) * r);
-        let css_w = self.canvas.client_width() as f64;
-        let css_h = self.canvas.client_height() as f64;
-        let x = (cx as f64 * 0.5 + 0.5) * css_w;
-        let y = (0.5 - cy as f64 * 0.5) * css_h;
-        let half = ((ty - cy).abs() as f64 * 0.5 * css_h).max(1.0);
-        [x - half, y - half, 2.0 * half, 2.0 * half]
-    }
-}
-
-/// Hands a received message to every avatar following `feed` (`push` adds it to a timeline),
-/// recording it in the trace when that is on.
-fn deliver(
-    slots: &mut [Slot],
-    feed: &Feed,
-    seq: u64,
-    t_us: u64,
-    now_us: u64,
-    push: impl Fn(&mut kamen_avatar::Timeline),
-) {
-    let avatars = slots
-        .iter_mut()
-        .filter_map(|s| Some((s.source.feed(), s.avatar.as_mut()?)));
-    for (i, (follows, a)) in avatars.enumerate() {
-        if follows == feed {
-            push(&mut a.timeline);
-            if trace::enabled() {
-                let mut entry = a.trace_entry(seq, t_us, now_us);
-                entry["avatar"] = i.into();
-                trace::record(entry);
-            }
-        }
-    }
-}
-
-/// Per received frame, the values the mapping gives (`kamenTrace()` in the page): lets tests
-/// check every frame arrived and correlate the avatar with the tracker whatever the render rate.
-pub mod trace {
-    use std::cell::RefCell;
-    use std::collections::VecDeque;
-
-    use wasm_bindgen::prelude::*;
-
-    const CAPACITY: usize = 5000;
-
-    thread_local! {
-        static TRACE: RefCell<Option<VecDeque<serde_json::Value>>> = const { RefCell::new(None) };
-    }
-
-    pub fn enabled() -> bool {
-        TRACE.with(|t| t.borrow().is_some())
-    }
-
-    pub fn record(entry: serde_json::Value) {
-        TRACE.with(|t| {
-            if let Some(log) = t.borrow_mut().as_mut() {
-                if log.len() == CAPACITY {
-                    log.pop_front();
-                }
-                log.push_back(entry);
-            }
-        });
-    }
-
-    /// Starts recording (the first call) and returns the entries so far as a JSON array,
-    /// emptying the log.
-    #[wasm_bindgen(js_name = kamenTrace)]
-    pub fn take() -> String {
-        TRACE.with(|t| {
-            let mut t = t.borrow_mut();
-            let entries: Vec<serde_json::Value> =
-                t.get_or_insert_with(VecDeque::new).drain(..).collect();
-            serde_json::Value::Array(entries).to_string()
-        })
-    }
-}
-
-/// Avatars a script asks the page to add (`kamenAdd(url)`), as the panel's "add" does.
-mod requests {
-    use std::cell::RefCell;
-
-    use wasm_bindgen::prelude::*;
-
-    thread_local! {
-        static ADDED: RefCell<Vec<String>> = const { RefCell::new(Vec::new()) };
-    }
-
-    /// Shows the avatar at `url` beside the others from the next frame on.
-    #[wasm_bindgen(js_name = kamenAdd)]
-    pub fn add(url: String) {
-        ADDED.with(|a| a.borrow_mut().push(url));
-    }
-
-    pub fn take_added() -> Vec<String> {
-        ADDED.with(|a| std::mem::take(&mut *a.borrow_mut()))
-    }
-}
-
-enum Action {
-    Show(CatalogEntry, bool),
-    Channel(String),
-}
-
-fn short(url: &str) -> &str {
-    url.rsplit('/').next().unwrap_or(url)
-}
-
-trait FormatLabel {
-    fn format_label(&self) -> &'static str;
-}
-
-impl FormatLabel for Avatar {
-    fn format_label(&self) -> &'static str {
-        match self.format {
-            kamen_avatar::Format::Gltf => "glTF",
-            kamen_avatar::Format::Vrm0 => "VRM 0.x",
-            kamen_avatar::Format::Vrm1 => "VRM 1.0",
-        }
+        let (x, y, half) = layout::project(&seen, a.head_position(), a.head_radius());
+        let half = half.max(1.0);
+        [x - half, y - half, 2.0 * half, 2.0 * half].map(f64::from)
     }
 }

@@ -133,6 +133,17 @@ pub struct Input {
 }
 
 /// The device pixel ratio used for the canvas (capped: phones report 3–4).
+/// A phone or a tablet: a narrow page, or a screen driven by touch.
+pub fn is_narrow_or_touch() -> bool {
+    let w = window();
+    let narrow = w
+        .inner_width()
+        .ok()
+        .and_then(|v| v.as_f64())
+        .is_some_and(|px| px < 600.0);
+    narrow || w.navigator().max_touch_points() > 0
+}
+
 pub fn pixel_ratio() -> f64 {
     window().device_pixel_ratio().clamp(1.0, 2.0)
 }

@@ -1,9 +1,12 @@
 //! GPU side of an avatar: a three-d `Geometry` that skins in its vertex shader (joint matrices
 //! in a float texture) over CPU-morphed vertices, drawn with the avatar's materials.
 
+use std::cell::RefCell;
+use std::rc::Rc;
+
 use glam::{Mat4 as GMat4, Vec3 as GVec3};
 use kamen_avatar::skeleton::Bounds;
-use kamen_avatar::{Avatar, Morpher, Pose, Rig, Timeline, joint_matrices, world_matrices};
+use kamen_avatar::{Avatar, Morpher, Pose, Rig, Timeline, world_matrices};
 use three_d::*;
 
 use crate::joints::JointTexture;
@@ -17,6 +20,45 @@ fn m4(m: GMat4) -> Mat4 {
     Mat4::from(m.to_cols_array_2d())
 }
 
+/// Joint matrices of one skin, on the GPU once per frame, shared by every primitive it deforms.
+struct SkinTexture {
+    texture: Texture2D,
+    layout: JointTexture,
+    texels: Vec<[f32; 4]>,
+}
+
+impl SkinTexture {
+    fn new(context: &Context, layout: JointTexture) -> Self {
+        SkinTexture {
+            texture: Texture2D::new_empty::<[f32; 4]>(
+                context,
+                layout.width,
+                layout.height,
+                Interpolation::Nearest,
+                Interpolation::Nearest,
+                None,
+                Wrapping::ClampToEdge,
+                Wrapping::ClampToEdge,
+            ),
+            layout,
+            texels: vec![[0.0; 4]; (layout.width * layout.height) as usize],
+        }
+    }
+
+    fn upload(&mut self, joints: impl Iterator<Item = GMat4>) {
+        let (width, height) = (self.layout.width as usize, self.layout.height as usize);
+        // three-d flips rows on upload: each row is written where it lands upside down.
+        for (j, m) in joints.enumerate() {
+            for c in 0..4 {
+                let t = self.layout.texel(j, c);
+                let (row, column) = (t / width, t % width);
+                self.texels[(height - 1 - row) * width + column] = m.col(c).to_array();
+            }
+        }
+        self.texture.fill(&self.texels);
+    }
+}
+
 /// Linear blend skinning over CPU-morphed positions and normals.
 pub struct SkinnedGeometry {
     context: Context,
@@ -25,24 +67,23 @@ pub struct SkinnedGeometry {
     uvs: VertexBuffer<Vec2>,
     indices: ElementBuffer<u32>,
     skin: Option<SkinBuffers>,
+    /// World matrix of unskinned primitives (skinned ones are placed by their joints), and the
+    /// matrix for its normals.
     model: Mat4,
+    normal_matrix: Mat3,
 }
 
 struct SkinBuffers {
     joints: VertexBuffer<Vec4>,
     weights: VertexBuffer<Vec4>,
-    /// RGBA32F, 4 texels (the matrix's columns) per joint, laid out by `layout`.
-    texture: Texture2D,
-    layout: JointTexture,
-    texels: Vec<[f32; 4]>,
+    texture: Rc<RefCell<SkinTexture>>,
 }
 
 impl SkinnedGeometry {
     fn new(
         context: &Context,
         prim: &kamen_avatar::model::Primitive,
-        joint_count: usize,
-        layout: JointTexture,
+        skin: Option<Rc<RefCell<SkinTexture>>>,
     ) -> Self {
         let positions: Vec<Vec3> = prim.positions.iter().map(|p| v3(*p)).collect();
         let normals: Vec<Vec3> = prim.normals.iter().map(|n| v3(*n)).collect();
@@ -50,7 +91,7 @@ impl SkinnedGeometry {
             Some(uvs) => uvs.iter().map(|[u, v]| vec2(*u, 1.0 - *v)).collect(),
             None => vec![vec2(0.0, 0.0); positions.len()],
         };
-        let skin = (!prim.joints.is_empty() && joint_count > 0).then(|| {
+        let skin = skin.filter(|_| !prim.joints.is_empty()).map(|texture| {
             let joints: Vec<Vec4> = prim
                 .joints
                 .iter()
@@ -64,18 +105,7 @@ impl SkinnedGeometry {
             SkinBuffers {
                 joints: VertexBuffer::new_with_data(context, &joints),
                 weights: VertexBuffer::new_with_data(context, &weights),
-                texture: Texture2D::new_empty::<[f32; 4]>(
-                    context,
-                    layout.width,
-                    layout.height,
-                    Interpolation::Nearest,
-                    Interpolation::Nearest,
-                    None,
-                    Wrapping::ClampToEdge,
-                    Wrapping::ClampToEdge,
-                ),
-                layout,
-                texels: vec![[0.0; 4]; (layout.width * layout.height) as usize],
+                texture,
             }
         });
         SkinnedGeometry {
@@ -86,35 +116,34 @@ impl SkinnedGeometry {
             indices: ElementBuffer::new_with_data(context, &prim.indices),
             skin,
             model: Mat4::identity(),
+            normal_matrix: Mat3::identity(),
         }
     }
 
-    fn set_joints(&mut self, joints: &[GMat4]) {
-        let Some(skin) = &mut self.skin else { return };
-        let (width, height) = (skin.layout.width as usize, skin.layout.height as usize);
-        // three-d flips rows on upload: each row is written where it lands upside down.
-        for (j, m) in joints.iter().enumerate() {
-            for c in 0..4 {
-                let t = skin.layout.texel(j, c);
-                let (row, column) = (t / width, t % width);
-                skin.texels[(height - 1 - row) * width + column] = m.col(c).to_array();
-            }
-        }
-        skin.texture.fill(&skin.texels);
+    fn set_model(&mut self, world: GMat4) {
+        self.model = m4(world);
+        let n = glam::Mat3::from_mat4(world).inverse().transpose();
+        self.normal_matrix = Mat3::from(n.to_cols_array_2d());
     }
 
-    fn set_morphed(&mut self, morpher: &Morpher) {
-        let p: Vec<Vec3> = morpher.positions.iter().map(|p| v3(*p)).collect();
-        let n: Vec<Vec3> = morpher.normals.iter().map(|n| v3(*n)).collect();
-        self.positions.fill(&p);
-        self.normals.fill(&n);
+    /// Uploads the morphed vertices in `range` (only those changed since the last upload).
+    fn set_morphed(&mut self, morpher: &Morpher, range: std::ops::Range<usize>) {
+        let p: Vec<Vec3> = morpher.positions[range.clone()]
+            .iter()
+            .map(|p| v3(*p))
+            .collect();
+        let n: Vec<Vec3> = morpher.normals[range.clone()]
+            .iter()
+            .map(|n| v3(*n))
+            .collect();
+        self.positions.fill_subset(range.start as u32, &p);
+        self.normals.fill_subset(range.start as u32, &n);
     }
 }
 
 impl Geometry for SkinnedGeometry {
     fn draw(&self, viewer: &dyn Viewer, program: &Program, render_states: RenderStates) {
         program.use_uniform("viewProjection", viewer.projection() * viewer.view());
-        program.use_uniform("modelMatrix", self.model);
         program.use_vertex_attribute("position", &self.positions);
         if program.requires_attribute("normal") {
             program.use_vertex_attribute("normal", &self.normals);
@@ -122,11 +151,18 @@ impl Geometry for SkinnedGeometry {
         if program.requires_attribute("uv_coordinates") {
             program.use_vertex_attribute("uv_coordinates", &self.uvs);
         }
-        if let Some(skin) = &self.skin {
-            program.use_vertex_attribute("joint_indices", &skin.joints);
-            program.use_vertex_attribute("joint_weights", &skin.weights);
-            program.use_texture("jointTexture", &skin.texture);
-            program.use_uniform("jointsPerRow", skin.layout.joints_per_row as i32);
+        match &self.skin {
+            Some(skin) => {
+                let texture = skin.texture.borrow();
+                program.use_vertex_attribute("joint_indices", &skin.joints);
+                program.use_vertex_attribute("joint_weights", &skin.weights);
+                program.use_texture("jointTexture", &texture.texture);
+                program.use_uniform("jointsPerRow", texture.layout.joints_per_row as i32);
+            }
+            None => {
+                program.use_uniform("modelMatrix", self.model);
+                program.use_uniform("normalMatrix", self.normal_matrix);
+            }
         }
         program.draw_elements(render_states, viewer.viewport(), &self.indices);
     }
@@ -203,7 +239,11 @@ pub struct GpuAvatar {
     pub world: Vec<GMat4>,
     /// Head bounds at rest without placement (for framing).
     pub rest_head: Bounds,
+    /// Opaque draws sorted by material (fewer program and texture switches), then the blended
+    /// ones in file order.
     draws: Vec<Draw>,
+    /// The joint texture of each skin a mesh node uses.
+    skins: Vec<Option<Rc<RefCell<SkinTexture>>>>,
     materials: Vec<Surface>,
     fallback_material: Surface,
     /// Nodes and morph targets the mapping drives (what the test hook reports).
@@ -217,30 +257,55 @@ impl GpuAvatar {
         // SAFETY: a plain query of the current WebGL2 context.
         let max_texture_size =
             unsafe { context.get_parameter_i32(context::MAX_TEXTURE_SIZE) }.max(1) as u32;
-        let materials = avatar
+        let materials: Vec<Surface> = avatar
             .materials
             .iter()
             .map(|m| Surface::new(context, m, &avatar.images))
             .collect();
         let fallback_material = Surface::fallback(context);
+        let mut skins: Vec<Option<Rc<RefCell<SkinTexture>>>> = vec![None; avatar.skins.len()];
         let mut draws = Vec::new();
         for node in avatar.mesh_nodes() {
             let mesh = avatar.nodes[node].mesh.expect("a mesh node");
-            let joint_count = avatar.nodes[node]
-                .skin
-                .map_or(0, |s| avatar.skins[s].joints.len());
-            let layout = JointTexture::for_joints(joint_count, max_texture_size)?;
+            let skin = match avatar.nodes[node].skin {
+                Some(s) => Some(match &skins[s] {
+                    Some(texture) => texture.clone(),
+                    None => {
+                        let layout = JointTexture::for_joints(
+                            avatar.skins[s].joints.len(),
+                            max_texture_size,
+                        )?;
+                        let texture = Rc::new(RefCell::new(SkinTexture::new(context, layout)));
+                        skins[s] = Some(texture.clone());
+                        texture
+                    }
+                }),
+                None => None,
+            };
             for (pi, prim) in avatar.meshes[mesh].primitives.iter().enumerate() {
                 draws.push(Draw {
                     node,
                     mesh,
                     primitive: pi,
-                    geometry: SkinnedGeometry::new(context, prim, joint_count, layout),
+                    geometry: SkinnedGeometry::new(context, prim, skin.clone()),
                     material: prim.material.unwrap_or(usize::MAX),
                     morpher: (!prim.targets.is_empty()).then(|| Morpher::new(prim)),
                 });
             }
         }
+        let kind = |d: &Draw| {
+            let m = materials.get(d.material).unwrap_or(&fallback_material);
+            (m.transparent, if m.transparent { 0 } else { m.kind() })
+        };
+        // Stable: blended draws keep their order (they are drawn back to front as authored).
+        draws.sort_by_key(|d| {
+            let (transparent, program) = kind(d);
+            (
+                transparent,
+                program,
+                if transparent { 0 } else { d.material },
+            )
+        });
         let head = rig.head;
         let rest_head = kamen_avatar::head_bounds(&avatar, head, GMat4::IDENTITY)
             .map(|(h, _)| h)
@@ -269,6 +334,7 @@ impl GpuAvatar {
             world,
             rest_head,
             draws,
+            skins,
             materials,
             fallback_material,
             driven_nodes,
@@ -276,41 +342,45 @@ impl GpuAvatar {
         })
     }
 
-    /// Samples the jitter buffer, poses the avatar, re-blends changed morphs and uploads the
-    /// joint matrices.
+    /// Samples the jitter buffer, poses the avatar, re-blends changed morphs (uploading only
+    /// the vertices that moved) and uploads each skin's joint matrices once.
     pub fn update(&mut self, now_us: u64) {
         if let Some(face) = self.timeline.sample(now_us) {
             self.rig.apply(&self.avatar, &face, &mut self.pose);
         }
         self.world = world_matrices(&self.avatar, &self.pose.rotations, self.placement);
+        for (skin, texture) in self.avatar.skins.iter().zip(&self.skins) {
+            if let Some(texture) = texture {
+                // glTF ignores a skinned mesh node's own transform: joints place the vertices.
+                let joints = skin
+                    .joints
+                    .iter()
+                    .zip(&skin.inverse_bind_matrices)
+                    .map(|(&j, ibm)| self.world[j] * *ibm);
+                texture.borrow_mut().upload(joints);
+            }
+        }
         for draw in &mut self.draws {
             let prim = &self.avatar.meshes[draw.mesh].primitives[draw.primitive];
             if let Some(morpher) = &mut draw.morpher
-                && morpher.update(prim, &self.pose.weights[draw.mesh])
+                && let Some(range) = morpher.update(prim, &self.pose.weights[draw.mesh])
             {
-                draw.geometry.set_morphed(morpher);
+                draw.geometry.set_morphed(morpher, range);
             }
-            draw.geometry.model = m4(self.world[draw.node]);
-            if draw.geometry.skin.is_some() {
-                let joints = joint_matrices(&self.avatar, draw.node, &self.world);
-                draw.geometry.set_joints(&joints);
+            if draw.geometry.skin.is_none() {
+                draw.geometry.set_model(self.world[draw.node]);
             }
         }
     }
 
     pub fn render(&self, camera: &Camera, lights: &[&dyn Light]) {
-        // Opaque first, then blended materials.
-        for transparent in [false, true] {
-            for draw in &self.draws {
-                let material = self
-                    .materials
-                    .get(draw.material)
-                    .unwrap_or(&self.fallback_material);
-                if material.transparent == transparent {
-                    draw.geometry
-                        .render_with_material(material.material(), camera, lights);
-                }
-            }
+        for draw in &self.draws {
+            let material = self
+                .materials
+                .get(draw.material)
+                .unwrap_or(&self.fallback_material);
+            draw.geometry
+                .render_with_material(material.material(), camera, lights);
         }
     }
 

@@ -12,11 +12,21 @@ mod app;
 #[cfg(target_arch = "wasm32")]
 mod dom;
 #[cfg(target_arch = "wasm32")]
+mod feeds;
+#[cfg(target_arch = "wasm32")]
 mod gpu;
+#[cfg(target_arch = "wasm32")]
+mod hook;
 #[cfg(target_arch = "wasm32")]
 mod loader;
 #[cfg(target_arch = "wasm32")]
 mod net;
+#[cfg(target_arch = "wasm32")]
+mod panel;
+#[cfg(target_arch = "wasm32")]
+mod slots;
+#[cfg(target_arch = "wasm32")]
+mod stats;
 #[cfg(target_arch = "wasm32")]
 mod surface;
 
@@ -59,6 +69,7 @@ mod web {
                 return;
             }
         };
+        crate::hook::install(&app);
         // requestAnimationFrame loop: each frame schedules the next.
         let tick: Rc<RefCell<Option<Frame>>> = Rc::new(RefCell::new(None));
         let next = tick.clone();

@@ -90,6 +90,11 @@ impl Surface {
     pub fn material(&self) -> &dyn Material {
         self.material.as_ref()
     }
+
+    /// Which shader program draws it (draws are sorted by it).
+    pub fn kind(&self) -> u16 {
+        self.material.id().0
+    }
 }
 
 fn cpu_texture(image: &Image) -> CpuTexture {

@@ -245,23 +245,27 @@ export async function thesisPublisher(browser, relay, front) {
   };
 }
 
-/** Copies the canvas region (CSS px) into the page's `window.__snaps[name]`. */
+/**
+ * Copies the canvas region (CSS px) of the next drawn frame into the page's
+ * `window.__snaps[name]` (the canvas does not keep its pixels: kamenCapture reads them right
+ * after drawing).
+ */
 export async function snapshot(page, name, rect) {
-  return page.evaluate(({ name, rect }) => {
+  return page.evaluate(async ({ name, rect }) => {
+    const frame = await window.kamenCapture();
     const canvas = document.getElementById('kamen-canvas');
-    const ratio = canvas.width / canvas.clientWidth;
-    const copy = document.createElement('canvas');
-    copy.width = canvas.width;
-    copy.height = canvas.height;
-    const g = copy.getContext('2d');
-    g.drawImage(canvas, 0, 0);
+    const ratio = frame.width / canvas.clientWidth;
     const [x, y, w, h] = rect ?? [0, 0, canvas.clientWidth, canvas.clientHeight];
     const clamp = (v, hi) => Math.max(0, Math.min(hi, Math.round(v)));
-    const x0 = clamp(x * ratio, canvas.width - 1);
-    const y0 = clamp(y * ratio, canvas.height - 1);
-    const x1 = clamp((x + w) * ratio, canvas.width);
-    const y1 = clamp((y + h) * ratio, canvas.height);
-    const data = g.getImageData(x0, y0, Math.max(1, x1 - x0), Math.max(1, y1 - y0)).data;
+    const x0 = clamp(x * ratio, frame.width - 1);
+    const y0 = clamp(y * ratio, frame.height - 1);
+    const x1 = Math.max(x0 + 1, clamp((x + w) * ratio, frame.width));
+    const y1 = Math.max(y0 + 1, clamp((y + h) * ratio, frame.height));
+    const data = new Uint8ClampedArray((x1 - x0) * (y1 - y0) * 4);
+    for (let row = y0; row < y1; row += 1) {
+      const from = (row * frame.width + x0) * 4;
+      data.set(frame.data.subarray(from, from + (x1 - x0) * 4), (row - y0) * (x1 - x0) * 4);
+    }
     window.__snaps = window.__snaps || {};
     window.__snaps[name] = data;
     let drawn = 0;

@@ -3,13 +3,15 @@
 // normals.
 // Outputs what three-d's materials read (pos, nor, uvs, col).
 uniform mat4 viewProjection;
-uniform mat4 modelMatrix;
 
 in vec3 position;
 in vec3 normal;
 in vec2 uv_coordinates;
 
-#ifdef USE_SKIN
+#ifndef USE_SKIN
+uniform mat4 modelMatrix;
+uniform mat3 normalMatrix;
+#else
 in vec4 joint_indices;
 in vec4 joint_weights;
 uniform sampler2D jointTexture;
@@ -33,18 +35,21 @@ out vec4 col;
 flat out int instance_id;
 
 void main() {
-    mat4 local2World = modelMatrix;
 #ifdef USE_SKIN
+    // Joints place skinned vertices in the world (glTF ignores the mesh node's transform);
+    // normals turn with the same matrix (joints are not sheared).
     mat4 skin = joint_weights.x * jointMatrix(joint_indices.x)
               + joint_weights.y * jointMatrix(joint_indices.y)
               + joint_weights.z * jointMatrix(joint_indices.z)
               + joint_weights.w * jointMatrix(joint_indices.w);
-    local2World = modelMatrix * skin;
+    vec4 worldPosition = skin * vec4(position, 1.0);
+    nor = normalize(mat3(skin) * normal);
+#else
+    vec4 worldPosition = modelMatrix * vec4(position, 1.0);
+    nor = normalize(normalMatrix * normal);
 #endif
-    vec4 worldPosition = local2World * vec4(position, 1.0);
     gl_Position = viewProjection * worldPosition;
     pos = worldPosition.xyz / worldPosition.w;
-    nor = normalize(transpose(inverse(mat3(local2World))) * normal);
     uvs = uv_coordinates;
     col = vec4(1.0);
     instance_id = 0;

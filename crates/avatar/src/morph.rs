@@ -2,6 +2,8 @@
 //! the vertices touched last time are restored — a 65-target head with a few active targets
 //! costs a few thousand vertex updates, not 65 × 22 000.
 
+use std::ops::Range;
+
 use glam::Vec3;
 
 use crate::model::Primitive;
@@ -27,15 +29,17 @@ impl Morpher {
         }
     }
 
-    /// Blends for `weights` (one per target); returns false, doing nothing, when they are the
-    /// ones of the last call.
-    pub fn update(&mut self, primitive: &Primitive, weights: &[f32]) -> bool {
+    /// Blends for `weights` (one per target). Returns the range of vertices that changed (what
+    /// the GPU copy needs again), or `None`, doing nothing, when the weights are the last call's.
+    pub fn update(&mut self, primitive: &Primitive, weights: &[f32]) -> Option<Range<usize>> {
         let n = primitive.targets.len();
         let same = (0..n).all(|i| weights.get(i).copied().unwrap_or(0.0) == self.weights[i]);
         if same {
-            return false;
+            return None;
         }
+        let mut changed = Span::default();
         for &v in &self.touched {
+            changed.add(v);
             let v = v as usize;
             self.positions[v] = primitive.positions[v];
             self.normals[v] = primitive.normals[v];
@@ -58,11 +62,32 @@ impl Morpher {
                 if !self.is_touched[vi] {
                     self.is_touched[vi] = true;
                     self.touched.push(v);
+                    changed.add(v);
                 }
                 self.positions[vi] += *dp * w;
                 self.normals[vi] += *dn * w;
             }
         }
-        true
+        Some(changed.range())
+    }
+}
+
+/// The smallest range holding the vertices added.
+#[derive(Default)]
+struct Span {
+    bounds: Option<(u32, u32)>,
+}
+
+impl Span {
+    fn add(&mut self, v: u32) {
+        self.bounds = Some(match self.bounds {
+            None => (v, v),
+            Some((lo, hi)) => (lo.min(v), hi.max(v)),
+        });
+    }
+
+    fn range(&self) -> Range<usize> {
+        self.bounds
+            .map_or(0..0, |(lo, hi)| lo as usize..hi as usize + 1)
     }
 }

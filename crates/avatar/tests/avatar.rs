@@ -121,11 +121,16 @@ fn tiny_gltf_sparse_morph_is_read_and_mapped_by_name() {
 
     let prim = &mesh.primitives[0];
     let mut morpher = Morpher::new(prim);
-    assert!(morpher.update(prim, &[0.5]));
+    // Only vertex 1 moves: the range to upload again is that vertex.
+    assert_eq!(morpher.update(prim, &[0.5]), Some(1..2));
     assert!(morpher.positions[1].abs_diff_eq(Vec3::new(0.0, 0.75, 0.1), 1e-6));
     assert_eq!(morpher.positions[0], prim.positions[0]);
-    assert!(!morpher.update(prim, &[0.5]), "same weights: nothing to do");
-    assert!(morpher.update(prim, &[0.0]));
+    assert_eq!(
+        morpher.update(prim, &[0.5]),
+        None,
+        "same weights: nothing to do"
+    );
+    assert_eq!(morpher.update(prim, &[0.0]), Some(1..2), "restored");
     assert_eq!(morpher.positions[..], prim.positions[..], "back to rest");
 }
 
@@ -266,7 +271,11 @@ fn valid_plain_avatars_load_with_65_mapped_morphs() {
         let moved = prim.targets[open].vertices.len();
         assert!(moved > 500 && moved < prim.positions.len(), "{moved}");
         let mut morpher = Morpher::new(prim);
-        assert!(morpher.update(prim, &pose.weights[mi]));
+        let range = morpher.update(prim, &pose.weights[mi]).unwrap();
+        assert!(
+            range.len() >= moved && range.len() < prim.positions.len(),
+            "{range:?}"
+        );
         let changed = morpher
             .positions
             .iter()

@@ -1,0 +1,249 @@
+//! The avatars the page shows: where each comes from, loading them (fetched and decoded in
+//! the loader worker), replacing them and adding one beside the others.
+
+use kamen_avatar::{Avatar, Config, Rig};
+
+use crate::app::App;
+use crate::catalog::CatalogEntry;
+use crate::dom;
+use crate::gpu::GpuAvatar;
+use crate::loader::{self, AvatarFile};
+use crate::params::{self, AvatarSpec, Feed};
+
+/// Where an avatar comes from, and the feed it follows.
+#[derive(Clone)]
+pub(crate) enum Source {
+    Url(AvatarSpec),
+    File(web_sys::File, Feed),
+}
+
+impl Source {
+    /// The URL or file name.
+    pub(crate) fn label(&self) -> String {
+        match self {
+            Source::Url(spec) => spec.url.clone(),
+            Source::File(file, _) => file.name(),
+        }
+    }
+
+    pub(crate) fn feed(&self) -> &Feed {
+        match self {
+            Source::Url(spec) => &spec.feed,
+            Source::File(_, feed) => feed,
+        }
+    }
+
+    pub(crate) fn set_feed(&mut self, to: Feed) {
+        match self {
+            Source::Url(spec) => spec.feed = to,
+            Source::File(_, feed) => *feed = to,
+        }
+    }
+}
+
+/// A finished load, picked up by the frame loop: what was loaded (the relay's first avatar
+/// once resolved), the avatar and its mapping.
+pub(crate) struct Loaded {
+    pub(crate) slot: usize,
+    pub(crate) generation: u32,
+    pub(crate) result: Result<(Source, Avatar, Rig), String>,
+}
+
+/// The relay's `/api/avatars`, or why it could not be read.
+pub(crate) type Catalog = Result<Vec<CatalogEntry>, String>;
+
+pub(crate) struct Slot {
+    /// Kept to show the avatar again (the panel's "add") and to follow another feed.
+    pub(crate) source: Source,
+    pub(crate) avatar: Option<GpuAvatar>,
+    pub(crate) error: Option<String>,
+    pub(crate) loading: bool,
+}
+
+async fn load_avatar(source: Source, budget_bytes: u64) -> Result<(Source, Avatar, Rig), String> {
+    let label = source.label();
+    let (avatar, config_url, optional_config) = match &source {
+        Source::File(file, _) => {
+            let avatar = loader::load(AvatarFile::Dropped(file), &label, budget_bytes).await?;
+            (avatar, None, false)
+        }
+        Source::Url(spec) => {
+            let is_default = spec.url == params::DEFAULT_AVATAR;
+            let url = dom::resolve_url(&spec.url, ".");
+            let avatar = loader::load(AvatarFile::Url(&url), &label, budget_bytes).await?;
+            let (config, optional) = match spec.config.clone() {
+                Some(c) => (Some(c), false),
+                None if is_default => (Some(params::DEFAULT_CONFIG.to_string()), true),
+                None => (None, false),
+            };
+            (avatar, config, optional)
+        }
+    };
+    let config = match config_url {
+        Some(url) => {
+            let text = if optional_config {
+                dom::fetch_optional_text(&url).await?
+            } else {
+                Some(dom::fetch_text(&url).await?)
+            };
+            text.map(|t| Config::parse(&t).map_err(|e| format!("{url}: {e}")))
+                .transpose()?
+        }
+        None => None,
+    };
+    let rig = Rig::new(&avatar, config.as_ref()).map_err(|e| format!("{label}: {e}"))?;
+    Ok((source, avatar, rig))
+}
+
+impl App {
+    pub(crate) fn fetch_catalog(&self) {
+        let catalog = self.catalog.clone();
+        wasm_bindgen_futures::spawn_local(async move {
+            let result = match dom::fetch_text("/api/avatars").await {
+                Ok(text) => serde_json::from_str::<Vec<CatalogEntry>>(&text)
+                    .map_err(|e| format!("/api/avatars: {e}")),
+                Err(e) => Err(e),
+            };
+            *catalog.borrow_mut() = Some(result);
+        });
+        let backgrounds = self.backgrounds.clone();
+        wasm_bindgen_futures::spawn_local(async move {
+            // Only the panel's menu needs them: without the list, names can still be typed.
+            if let Ok(names) = dom::fetch_text("/api/backgrounds")
+                .await
+                .and_then(|t| serde_json::from_str::<Vec<String>>(&t).map_err(|e| e.to_string()))
+            {
+                *backgrounds.borrow_mut() = names;
+            }
+        });
+    }
+
+    /// Replaces the shown avatars and starts loading them.
+    pub(crate) fn show(&mut self, sources: Vec<Source>) {
+        self.generation += 1;
+        self.slots.clear();
+        for source in sources {
+            self.add(source);
+        }
+    }
+
+    /// Shows one more avatar beside the others (which stay as they are) and starts loading it.
+    pub(crate) fn add(&mut self, source: Source) {
+        let slot = self.slots.len();
+        self.slots.push(Slot {
+            source: source.clone(),
+            avatar: None,
+            error: None,
+            loading: true,
+        });
+        self.sync_connections();
+        let loads = self.loads.clone();
+        let generation = self.generation;
+        let budget = self.params.load_budget_bytes;
+        wasm_bindgen_futures::spawn_local(async move {
+            let result = load_avatar(source, budget).await;
+            loads.borrow_mut().push(Loaded {
+                slot,
+                generation,
+                result,
+            });
+        });
+    }
+
+    pub(crate) fn take_loads(&mut self) {
+        let loads: Vec<Loaded> = self.loads.borrow_mut().drain(..).collect();
+        for load in loads {
+            if load.generation != self.generation {
+                continue;
+            }
+            let Some(slot) = self.slots.get_mut(load.slot) else {
+                continue;
+            };
+            slot.loading = false;
+            match load.result {
+                Ok((mut source, avatar, rig)) => {
+                    // The feed may have changed while it loaded: the slot's is the current one.
+                    source.set_feed(slot.source.feed().clone());
+                    let label = source.label();
+                    slot.source = source;
+                    match GpuAvatar::new(&self.context, avatar, rig) {
+                        Ok(mut gpu) => {
+                            gpu.timeline.smoothing = self.params.smoothing;
+                            slot.avatar = Some(gpu);
+                            self.relayout = true;
+                        }
+                        Err(e) => slot.error = Some(format!("{label}: {e}")),
+                    }
+                }
+                Err(e) => {
+                    let missing_default = self.params.default_avatar
+                        && slot.source.label() == params::DEFAULT_AVATAR
+                        && e.contains("HTTP 404");
+                    if missing_default {
+                        self.show_first_catalog_avatar();
+                        return;
+                    }
+                    slot.error = Some(e);
+                }
+            }
+        }
+    }
+
+    /// The default avatar is not on the relay yet: show the first one it has, when it has any.
+    fn show_first_catalog_avatar(&mut self) {
+        let loads = self.loads.clone();
+        self.generation += 1;
+        let generation = self.generation;
+        let feed = self.params.default_feed();
+        let budget = self.params.load_budget_bytes;
+        self.slots = vec![Slot {
+            source: Source::Url(AvatarSpec {
+                url: "(first avatar of /api/avatars)".into(),
+                feed: feed.clone(),
+                config: None,
+            }),
+            avatar: None,
+            error: None,
+            loading: true,
+        }];
+        wasm_bindgen_futures::spawn_local(async move {
+            let result = async {
+                let text = dom::fetch_text("/api/avatars").await?;
+                let list: Vec<CatalogEntry> =
+                    serde_json::from_str(&text).map_err(|e| format!("/api/avatars: {e}"))?;
+                let first = list.first().ok_or_else(|| {
+                    format!(
+                        "{} is missing and the relay lists no avatars: pass ?avatar=URL",
+                        params::DEFAULT_AVATAR
+                    )
+                })?;
+                let spec = AvatarSpec {
+                    url: first.url.clone(),
+                    feed,
+                    config: first.config(),
+                };
+                load_avatar(Source::Url(spec), budget).await
+            }
+            .await;
+            loads.borrow_mut().push(Loaded {
+                slot: 0,
+                generation,
+                result,
+            });
+        });
+    }
+}
+
+pub(crate) trait FormatLabel {
+    fn format_label(&self) -> &'static str;
+}
+
+impl FormatLabel for Avatar {
+    fn format_label(&self) -> &'static str {
+        match self.format {
+            kamen_avatar::Format::Gltf => "glTF",
+            kamen_avatar::Format::Vrm0 => "VRM 0.x",
+            kamen_avatar::Format::Vrm1 => "VRM 1.0",
+        }
+    }
+}

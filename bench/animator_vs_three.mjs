@@ -1,0 +1,240 @@
+// kamen-animator against a plain three.js page (three 0.171 + GLTFLoader, bench/three/), the
+// same avatar in the same headless Chromium, 1280×720, DPR 1, MSAA off, both moving the head and
+// jaw every frame, the three.js camera moved until the avatar covers as much of the screen as in
+// kamen. Per avatar: frames/s of each (median of alternating rounds), their ratio, both
+// coverages, and the CPU the renderer and GPU processes spent per frame (SwiftShader shades in
+// the GPU process). Then the time to the first drawn frame of each page, and kamen with 1, 2, 4
+// and 8 avatars. Prints JSON lines; exits 1 when kamen is slower than three.js on any avatar.
+//
+//   node bench/animator_vs_three.mjs [--seconds 5] [--rounds 3] [--only NAME]
+// Needs scripts/build-web.sh and cargo build --release -p kamen-relay.
+
+import { createReadStream, existsSync, readFileSync, readdirSync, statSync, writeFileSync } from 'node:fs';
+import { createServer } from 'node:http';
+import path from 'node:path';
+import { parseArgs } from 'node:util';
+
+import { lowPolyAvatar } from '../tests/browser/lowpoly-avatar.mjs';
+import {
+  AVATAR_DIRS, ROOT, checkBuilt, freePort, gitRevision, launchBrowser, publisher, removeDir,
+  sleep, startRelay, tempDir, waitHook,
+} from '../tests/browser/lib.mjs';
+
+const { values: opts } = parseArgs({
+  options: {
+    seconds: { type: 'string', default: '5' },
+    rounds: { type: 'string', default: '3' },
+    only: { type: 'string' },
+  },
+});
+const SECONDS = Number(opts.seconds);
+const ROUNDS = Number(opts.rounds);
+const VIEWPORT = { width: 1280, height: 720 };
+
+const AVATARS = [
+  'kamen.glb', 'lowpoly.glb', 'valid_white_m_1_casual.plain.glb', 'valid_asian_f_1_default.plain.glb',
+  'valid_white_m_1_casual.glb', 'valid_asian_f_1_default.glb', 'robot_expressive.glb', 'cryptovoxels.vrm',
+].filter((a) => !opts.only || a === opts.only);
+
+checkBuilt();
+const extra = tempDir('kamen-vs-three-');
+writeFileSync(path.join(extra, 'lowpoly.glb'), await lowPolyAvatar());
+const avatarDirs = [...AVATAR_DIRS, extra];
+
+/** A static server for the three.js page, three, the meshopt decoder and the avatars. */
+async function referenceServer() {
+  const modules = path.join(ROOT, 'tests/node_modules');
+  const mounts = [['/three/', path.join(modules, 'three')], ['/meshopt/', path.join(modules, 'meshoptimizer')],
+    ['/page/', path.join(ROOT, 'bench/three')]];
+  const types = { '.html': 'text/html', '.js': 'text/javascript', '.mjs': 'text/javascript',
+    '.glb': 'model/gltf-binary', '.vrm': 'model/gltf-binary', '.gltf': 'model/gltf+json',
+    '.bin': 'application/octet-stream', '.png': 'image/png', '.jpg': 'image/jpeg', '.webp': 'image/webp' };
+  const resolve = (url) => {
+    const p = decodeURIComponent(url.split('?')[0]);
+    if (p.startsWith('/avatars/')) {
+      const name = path.basename(p);
+      return avatarDirs.map((d) => path.join(d, name)).find(existsSync);
+    }
+    for (const [prefix, dir] of mounts) {
+      if (p.startsWith(prefix)) {
+        const file = path.normalize(path.join(dir, p.slice(prefix.length)));
+        if (file.startsWith(dir)) return file;
+      }
+    }
+    return undefined;
+  };
+  const server = createServer((req, res) => {
+    const file = resolve(req.url);
+    if (!file || !existsSync(file) || !statSync(file).isFile()) {
+      res.writeHead(404).end();
+      return;
+    }
+    res.writeHead(200, { 'content-type': types[path.extname(file)] ?? 'application/octet-stream' });
+    createReadStream(file).pipe(res);
+  });
+  const port = await freePort();
+  await new Promise((r) => server.listen(port, '127.0.0.1', r));
+  return { url: `http://127.0.0.1:${port}`, close: () => new Promise((r) => server.close(r)) };
+}
+
+/** utime + stime of every process of this browser, by Chromium process type, in ms. */
+function cpuByType(profile) {
+  const tick = 10; // USER_HZ = 100
+  const out = {};
+  for (const pid of readdirSync('/proc').filter((n) => /^\d+$/.test(n))) {
+    let cmdline;
+    let stat;
+    try {
+      cmdline = readFileSync(`/proc/${pid}/cmdline`, 'utf8');
+      stat = readFileSync(`/proc/${pid}/stat`, 'utf8');
+    } catch {
+      continue;
+    }
+    if (!cmdline.includes(`--user-data-dir=${profile}`)) continue;
+    const type = cmdline.match(/--type=([a-z-]+)/)?.[1] ?? 'browser';
+    const fields = stat.slice(stat.lastIndexOf(')') + 2).split(' ');
+    out[type] = (out[type] ?? 0) + (Number(fields[11]) + Number(fields[12])) * tick;
+  }
+  return out;
+}
+
+/** Fraction of the canvas's pixels the avatar covers (alpha > 0 on a transparent page). */
+async function coverage(page, capture) {
+  return page.evaluate(async (source) => {
+    // eslint-disable-next-line no-new-func
+    const frame = await new Function(`return ${source}`)()();
+    let covered = 0;
+    for (let i = 3; i < frame.data.length; i += 4) if (frame.data[i] > 0) covered += 1;
+    return covered / (frame.data.length / 4);
+  }, capture);
+}
+
+const KAMEN_CAPTURE = '() => window.kamenCapture()';
+const THREE_CAPTURE = '() => window.bench.capture()';
+
+/** Frames/s over SECONDS and the CPU each browser process type spent per frame. */
+async function measure(page, frames, profile) {
+  const cpu0 = cpuByType(profile);
+  const f0 = await page.evaluate(frames);
+  const t0 = Date.now();
+  await sleep(SECONDS * 1000);
+  const f1 = await page.evaluate(frames);
+  const t1 = Date.now();
+  const cpu1 = cpuByType(profile);
+  const n = Math.max(1, f1 - f0);
+  const perFrame = Object.fromEntries(Object.keys(cpu1).map((k) => [k, +(((cpu1[k] - (cpu0[k] ?? 0)) / n).toFixed(1))]));
+  return { fps: (n * 1000) / (t1 - t0), cpuMsPerFrame: perFrame };
+}
+
+/** A publisher moving the head and the jaw every 16 ms, as the three.js page does. */
+async function drive(browser, relay, channel, page) {
+  const pub = await publisher(browser, relay, channel, page);
+  let stop = false;
+  const running = (async () => {
+    while (!stop) {
+      const s = Math.sin(Date.now() / 240);
+      await pub.send({
+        head: { yaw: 0.3 * s, pitch: 0.1 * s, roll: 0, x: 0, y: 0, z: 0 },
+        mouth: { open: 0.5 + 0.5 * s, wide: 0, smile_l: 0, smile_r: 0, visemes: { a: 0, i: 0, u: 0, e: 0, o: 0 } },
+      });
+      await sleep(16);
+    }
+  })();
+  return async () => { stop = true; await running; await pub.close(); };
+}
+
+async function openKamen(browser, relay, avatars, channel) {
+  const page = await browser.newPage({ viewport: VIEWPORT });
+  await page.goto(`${relay.url}/?avatar=${avatars.map((a) => `/avatars/${a}`).join(',')}&gui=0&background=transparent&channel=${channel}`);
+  await waitHook(page, () => window.kamen && window.kamen.ready && window.kamen.frames > 5, null, 180000);
+  const k = await page.evaluate(() => window.kamen);
+  const error = k.avatars.find((a) => a.error)?.error;
+  return { page, error };
+}
+
+async function openThree(browser, server, avatar) {
+  const page = await browser.newPage({ viewport: VIEWPORT });
+  await page.goto(`${server.url}/page/index.html?avatar=/avatars/${avatar}`);
+  await page.waitForFunction(() => window.bench && (window.bench.error || window.bench.frames > 5), null, { timeout: 180000 });
+  const error = await page.evaluate(() => window.bench.error);
+  return { page, error };
+}
+
+/** Moves the three.js camera until its coverage is within 2 % of `target`. */
+async function matchCoverage(page, target) {
+  let lo = 0.05;
+  let hi = 20;
+  let best = { d: 1, c: 0 };
+  for (let i = 0; i < 24; i += 1) {
+    const d = Math.sqrt(lo * hi);
+    await page.evaluate((x) => window.bench.setDistance(x), d);
+    const c = await coverage(page, THREE_CAPTURE);
+    best = { d, c };
+    if (Math.abs(c - target) / target < 0.02) break;
+    if (c > target) lo = d; else hi = d;
+  }
+  return best.c;
+}
+
+const median = (xs) => [...xs].sort((a, b) => a - b)[Math.floor(xs.length / 2)];
+const emit = (o) => console.log(JSON.stringify({ rev: gitRevision(), ...o }));
+
+const relay = await startRelay({ configsDir: tempDir('kamen-vs-three-configs-'), args: ['--avatars', extra] });
+const server = await referenceServer();
+const { browser, close, profile } = await launchBrowser();
+let failed = false;
+try {
+  for (const [index, avatar] of AVATARS.entries()) {
+    const channel = `vs${index}`;
+    const kamen = await openKamen(browser, relay, [avatar], channel);
+    if (kamen.error) {
+      emit({ bench: 'animator_vs_three', avatar, skipped: kamen.error });
+      await kamen.page.close();
+      continue;
+    }
+    const stopDriving = await drive(browser, relay, channel, kamen.page);
+    await sleep(1500);
+    const kamenCoverage = await coverage(kamen.page, KAMEN_CAPTURE);
+    const three = await openThree(browser, server, avatar);
+    if (three.error) throw new Error(`three.js could not load ${avatar}: ${three.error}`);
+    const threeCoverage = await matchCoverage(three.page, kamenCoverage);
+    const runs = { kamen: [], three: [] };
+    for (let round = 0; round < ROUNDS; round += 1) {
+      const order = round % 2 ? ['three', 'kamen'] : ['kamen', 'three'];
+      for (const who of order) {
+        const page = who === 'kamen' ? kamen.page : three.page;
+        await page.bringToFront();
+        await sleep(500);
+        const frames = who === 'kamen' ? () => window.kamen.frames : () => window.bench.frames;
+        runs[who].push(await measure(page, frames, profile));
+      }
+    }
+    await stopDriving();
+    const stats = await kamen.page.evaluate(() => ({
+      ...window.kamen.stage_ms,
+    }));
+    await kamen.page.close();
+    await three.page.close();
+    const kamenFps = median(runs.kamen.map((r) => r.fps));
+    const threeFps = median(runs.three.map((r) => r.fps));
+    const ratio = kamenFps / threeFps;
+    failed ||= ratio < 1.0;
+    emit({
+      bench: 'animator_vs_three', avatar, kamen_fps: +kamenFps.toFixed(2), three_fps: +threeFps.toFixed(2),
+      ratio: +ratio.toFixed(2), floor: 1.0, kamen_coverage: +kamenCoverage.toFixed(4),
+      three_coverage: +threeCoverage.toFixed(4),
+      kamen_cpu_ms_per_frame: runs.kamen[runs.kamen.length - 1].cpuMsPerFrame,
+      three_cpu_ms_per_frame: runs.three[runs.three.length - 1].cpuMsPerFrame,
+      kamen_stage_ms: stats, rounds: ROUNDS, seconds: SECONDS,
+    });
+  }
+} finally {
+  await close();
+  await server.close();
+  await relay.stop();
+  removeDir(extra);
+}
+if (failed) {
+  console.error('kamen-animator is slower than three.js on at least one avatar (floor 1.0×)');
+  process.exit(1);
+}
