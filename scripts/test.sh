@@ -34,7 +34,8 @@ stage "cargo test" cargo test --workspace --release
 # hostile files (a 100 000-node chain, a sparse-accessor bomb, image bombs) loading while the
 # page keeps answering within its memory budget.
 stage "build-web" scripts/build-web.sh
-stage "browser tests" bash -c 'cargo build --release -p kamen-relay -p kamen-tracker && node tests/browser/run.mjs && node tests/browser/hardening.mjs'
+stage "browser tests" bash -c 'cargo build --release -p kamen-relay -p kamen-tracker &&
+    node tests/browser/run.mjs && node tests/browser/layout.mjs && node tests/browser/hardening.mjs'
 # A real GRID clip through the real tracker, relay and animator: jaw follows the mouth, lids close
 # at the labelled blinks, nothing dropped; prints capture → page latency.
 stage "end-to-end" node tests/e2e/run.mjs

@@ -34,9 +34,9 @@ pub struct App {
     /// How each loaded avatar is shown, in the order of the slots that hold one.
     pub(crate) shots: Vec<Shot>,
     pub(crate) gui: Option<GUI>,
-    /// The panel's rectangle on the page when it is open (CSS pixels).
-    pub(crate) panel_rect: Option<Rect>,
-    /// Whether the panel starts open: not on narrow or touch screens.
+    /// The panel's rectangle on the page (CSS pixels) and whether it is open, when shown.
+    pub(crate) panel_rect: Option<(Rect, bool)>,
+    /// Whether the panel is open (it starts closed on narrow or touch screens).
     pub(crate) panel_open: bool,
     pub(crate) input: Rc<RefCell<Input>>,
     pub(crate) slots: Vec<Slot>,
@@ -313,8 +313,10 @@ impl App {
         });
         self.gui = Some(gui);
         let moved = match (panel_rect, self.panel_rect) {
-            (Some(a), Some(b)) => {
-                (a.x - b.x).abs() + (a.y - b.y).abs() + (a.w - b.w).abs() + (a.h - b.h).abs() > 2.0
+            (Some((a, open_a)), Some((b, open_b))) => {
+                open_a != open_b
+                    || (a.x - b.x).abs() + (a.y - b.y).abs() + (a.w - b.w).abs() + (a.h - b.h).abs()
+                        > 2.0
             }
             (a, b) => a.is_some() != b.is_some(),
         };
@@ -351,7 +353,8 @@ impl App {
             w: self.canvas.client_width().max(1) as f32,
             h: self.canvas.client_height().max(1) as f32,
         };
-        self.shots = layout::frame(&subjects, layout::free_area(page, self.panel_rect));
+        let panel = self.panel_rect.map(|(rect, _)| rect);
+        self.shots = layout::frame(&subjects, layout::free_area(page, panel));
         let avatars = self.slots.iter_mut().filter_map(|s| s.avatar.as_mut());
         for (avatar, shot) in avatars.zip(&self.shots) {
             avatar.placement = shot.placement;

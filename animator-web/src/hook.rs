@@ -78,6 +78,20 @@ fn state(app: &App) -> JsValue {
         set(&stages, name, value.0.into());
     }
     set(&hook, "stage_ms", stages.into());
+    let panel = match app.panel_rect {
+        Some((r, open)) => {
+            let o = js_sys::Object::new();
+            set(&o, "open", open.into());
+            let rect: js_sys::Array = [r.x, r.y, r.w, r.h]
+                .iter()
+                .map(|&v| JsValue::from(v))
+                .collect();
+            set(&o, "rect", rect.into());
+            o.into()
+        }
+        None => JsValue::NULL,
+    };
+    set(&hook, "panel", panel);
     set(
         &hook,
         "first_frame_ms",

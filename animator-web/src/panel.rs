@@ -1,6 +1,6 @@
 //! The panel (egui): the shown avatars, the relay's avatars (show / add), the scene, the
-//! connection and the figures. On narrow or touch screens it starts collapsed to a small
-//! button, and it is never wider than the page.
+//! connection and the figures. On narrow or touch screens it starts closed, as a small button,
+//! and it is never wider or taller than the page.
 
 use crate::app::App;
 use crate::catalog::CatalogEntry;
@@ -26,14 +26,37 @@ const MARGIN: f32 = 8.0;
 const MAX_WIDTH: f32 = 330.0;
 
 impl App {
-    /// Draws the panel; returns what was clicked and where the panel is when it is open.
-    pub(crate) fn panel(&mut self, ui: &mut egui::Ui) -> (Vec<Action>, Option<Rect>) {
+    /// Draws the panel; returns what was clicked, where the panel is and whether it is open.
+    /// Closed, it is a small button (one tap opens it); open, a window with a close button.
+    pub(crate) fn panel(&mut self, ui: &mut egui::Ui) -> (Vec<Action>, Option<(Rect, bool)>) {
         let mut actions = Vec::new();
         let page = ui.ctx().content_rect();
-        let width = (page.width() - 2.0 * MARGIN).clamp(120.0, MAX_WIDTH);
+        let to_rect = |r: egui::Rect| Rect {
+            x: r.min.x,
+            y: r.min.y,
+            w: r.width(),
+            h: r.height(),
+        };
+        if !self.panel_open {
+            let button = egui::Area::new(egui::Id::new("kamen-panel-button"))
+                .anchor(egui::Align2::RIGHT_TOP, [-MARGIN, MARGIN])
+                .show(ui.ctx(), |ui| {
+                    let label = egui::RichText::new("≡ kamen").size(16.0);
+                    if ui.button(label).clicked() {
+                        self.panel_open = true;
+                    }
+                });
+            return (actions, Some((to_rect(button.response.rect), false)));
+        }
+        // The window's own frame and scroll bar come around its contents.
+        let spacing = &ui.style().spacing;
+        let frame = spacing.window_margin.sum().x + spacing.scroll.bar_width + 4.0;
+        let width = (page.width() - 2.0 * MARGIN).clamp(120.0, MAX_WIDTH) - frame;
+        let mut open = true;
         let shown = egui::Window::new("kamen")
+            .open(&mut open)
+            .collapsible(false)
             .anchor(egui::Align2::RIGHT_TOP, [-MARGIN, MARGIN])
-            .default_open(self.panel_open)
             .resizable(false)
             .constrain(true)
             .max_width(width)
@@ -72,7 +95,7 @@ impl App {
                     }
                     Some(Ok(list)) => {
                         for entry in list {
-                            ui.horizontal(|ui| {
+                            ui.horizontal_wrapped(|ui| {
                                 ui.label(entry.name.as_str());
                                 if ui.button("show").clicked() {
                                     actions.push(Action::Show(entry.clone(), false));
@@ -102,7 +125,10 @@ impl App {
                     });
                 ui.horizontal(|ui| {
                     ui.label("image");
-                    ui.text_edit_singleline(&mut self.background);
+                    ui.add(
+                        egui::TextEdit::singleline(&mut self.background)
+                            .desired_width(ui.available_width()),
+                    );
                 });
                 if self.background != before
                     && let Ok(b) = Background::parse(&self.background)
@@ -118,10 +144,17 @@ impl App {
                 ui.heading("Connection");
                 ui.horizontal(|ui| {
                     ui.label("channel");
-                    ui.text_edit_singleline(&mut self.channel_edit);
-                    if ui.button("follow").clicked() {
-                        actions.push(Action::Channel(self.channel_edit.clone()));
-                    }
+                    // The button first from the right: the field takes what is left.
+                    let right = egui::Layout::right_to_left(egui::Align::Center);
+                    ui.with_layout(right, |ui| {
+                        if ui.button("follow").clicked() {
+                            actions.push(Action::Channel(self.channel_edit.clone()));
+                        }
+                        ui.add(
+                            egui::TextEdit::singleline(&mut self.channel_edit)
+                                .desired_width(ui.available_width()),
+                        );
+                    });
                 });
                 for c in &self.connections {
                     let link = c.link.borrow();
@@ -152,16 +185,9 @@ impl App {
                     if self.antialias { "on" } else { "off" }
                 ));
             });
-        let rect = shown.map(|r| {
-            let r = r.response.rect;
-            Rect {
-                x: r.min.x,
-                y: r.min.y,
-                w: r.width(),
-                h: r.height(),
-            }
-        });
-        (actions, rect)
+        self.panel_open = open;
+        let state = shown.map(|r| (to_rect(r.response.rect), open));
+        (actions, state)
     }
 
     pub(crate) fn act(&mut self, actions: Vec<Action>) {

@@ -108,13 +108,17 @@ export function removeDir(dir) {
  * Headless Chromium with software WebGL2, on a fresh profile. Always close it: `close()` ends
  * the browser process and removes the profile.
  */
-export async function launchBrowser() {
+export async function launchBrowser({ phone = false } = {}) {
   const profile = tempDir('kamen-chromium-');
+  // A phone: a 390 × 844 page at 3 device pixels per CSS pixel, driven by touch.
+  const device = phone
+    ? { viewport: { width: 390, height: 844 }, deviceScaleFactor: 3, isMobile: true, hasTouch: true }
+    : { viewport: { width: 960, height: 600 } };
   const context = await chromium.launchPersistentContext(profile, {
     executablePath: '/usr/bin/chromium',
     headless: true,
     timeout: 30000,
-    viewport: { width: 960, height: 600 },
+    ...device,
     // No --disable-gpu: it turns compositing to software, which reads every WebGL frame back
     // on the page's main thread (70–180 ms a frame here, so the page never answers within
     // 100 ms). With it on, SwiftShader renders in the GPU process as a real GPU would.
@@ -139,7 +143,7 @@ export async function launchBrowser() {
 }
 
 /** Opens the animator with the given query; returns the page once every avatar settled. */
-export async function openAnimator(browser, relay, query, { viewport = { width: 960, height: 600 }, timeout = 60000 } = {}) {
+export async function openAnimator(browser, relay, query, { viewport, timeout = 60000 } = {}) {
   const page = await browser.newPage({ viewport });
   const logs = [];
   page.on('console', (m) => logs.push(`${m.type()}: ${m.text()}`));

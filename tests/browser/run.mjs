@@ -479,29 +479,6 @@ test('connection loss shows the notice, the pose holds, the page reconnects', as
   }
 });
 
-test('8 avatars at once render, each with its own head', async () => {
-  const names = ['valid_white_m_1_casual.plain.glb', 'valid_asian_f_1_default.plain.glb',
-    'robot_expressive.glb', 'cryptovoxels.vrm', 'simple_skin.gltf', 'AnimatedMorphCube.gltf',
-    'robot_expressive.glb', 'cryptovoxels.vrm'];
-  const list = names.map((n, i) => `/avatars/${n}${i === 7 ? '@other' : ''}`).join(',');
-  const page = await openAnimator(browser, relay, `avatar=${list}&${BG}&channel=eight`,
-    { viewport: { width: 1280, height: 720 }, timeout: 120000 });
-  try {
-    const k = await hook(page);
-    assert.deepEqual(k.errors, []);
-    assert.equal(k.avatars.length, 8);
-    assert.deepEqual(k.avatars.map((a) => a.loaded), Array(8).fill(true));
-    assert.equal(k.avatars[7].channel, 'other');
-    for (const [i, a] of k.avatars.entries()) {
-      const s = await snapshot(page, `head${i}`, a.head_rect);
-      assert.ok(s.fraction > 0.1, `avatar ${i} (${names[i]}): ${JSON.stringify(s)}`);
-    }
-    await page.screenshot({ path: path.join(SHOTS, 'eight-avatars.png') });
-  } finally {
-    await page.close();
-  }
-});
-
 /** A PNG of RGBA rows (8 bits per channel), for textures made by the tests. */
 function png(width, height, rgba) {
   const chunk = (type, data) => {
