@@ -424,12 +424,16 @@ impl App {
             vec3(0.4, -0.3, 1.0),
         );
         let lights: [&dyn Light; 3] = [&ambient, &front, &back];
+        let scene_lights = crate::mtoon::SceneLights::of(&ambient, &[&front, &back]);
+        if crate::snapshot::enabled() {
+            crate::snapshot::record(self.snapshot(&scene_lights).to_string());
+        }
         let screen = RenderTarget::screen(&self.context, w, h);
         screen.clear(ClearState::color_and_depth(0.0, 0.0, 0.0, 0.0, 1.0));
         let avatars = self.slots.iter().filter_map(|s| s.avatar.as_ref());
         let _ = screen.write::<RendererError>(|| {
             for (a, shot) in avatars.zip(&self.shots) {
-                a.render(&self.camera(shot), &lights);
+                a.render(&self.camera(shot), &lights, &scene_lights);
             }
             Ok(())
         });
@@ -447,6 +451,48 @@ impl App {
             dom::show_errors(&errors);
             self.shown_errors = errors;
         }
+    }
+
+    /// This frame's avatars, each with its camera, and the lights (see [`crate::snapshot`]);
+    /// `camera` is the first avatar's.
+    fn snapshot(&self, lights: &crate::mtoon::SceneLights) -> serde_json::Value {
+        let matrix = |m: Mat4| -> Vec<f32> {
+            let c: [[f32; 4]; 4] = m.into();
+            c.iter().flatten().copied().collect()
+        };
+        let camera_json = |camera: &Camera| {
+            let p = camera.position();
+            let v = camera.viewport();
+            serde_json::json!({
+                "view": matrix(camera.view()),
+                "projection": matrix(camera.projection()),
+                "position": [p.x, p.y, p.z],
+                "viewport": [v.width, v.height],
+            })
+        };
+        let avatars: Vec<serde_json::Value> = self
+            .slots
+            .iter()
+            .filter_map(|s| Some((s.source.label(), s.avatar.as_ref()?)))
+            .zip(&self.shots)
+            .map(|((url, a), shot)| {
+                let mut v = a.snapshot();
+                v["url"] = url.into();
+                v["camera"] = camera_json(&self.camera(shot));
+                v
+            })
+            .collect();
+        let first = avatars
+            .first()
+            .map_or(serde_json::Value::Null, |a| a["camera"].clone());
+        serde_json::json!({
+            "avatars": avatars,
+            "camera": first,
+            "lights": {
+                "ambient": lights.ambient,
+                "directional": lights.directional.iter().map(|(d, c)| serde_json::json!({"towards": d.to_array(), "color": c})).collect::<Vec<_>>(),
+            },
+        })
     }
 
     pub(crate) fn errors(&self) -> Vec<String> {

@@ -6,10 +6,12 @@ use std::rc::Rc;
 
 use glam::{Mat4 as GMat4, Vec3 as GVec3};
 use kamen_avatar::skeleton::Bounds;
+use kamen_avatar::spring::SpringState;
 use kamen_avatar::{Avatar, Morpher, Pose, Rig, Timeline, world_matrices};
 use three_d::*;
 
 use crate::joints::JointTexture;
+use crate::mtoon::{MToonSurface, MToonTextures, Outlined, SceneLights};
 use crate::surface::Surface;
 
 fn v3(v: GVec3) -> Vec3 {
@@ -246,14 +248,21 @@ pub struct GpuAvatar {
     skins: Vec<Option<Rc<RefCell<SkinTexture>>>>,
     materials: Vec<Surface>,
     fallback_material: Surface,
+    /// VRM materials drawn with MToon (by material index), and their textures.
+    mtoon: Vec<Option<MToonSurface>>,
+    mtoon_textures: MToonTextures,
+    /// The VRM's spring bones, simulated at their own fixed step.
+    springs: Option<SpringState>,
+    last_update_us: Option<u64>,
     /// Nodes and morph targets the mapping drives (what the test hook reports).
     pub driven_nodes: Vec<usize>,
     pub driven_targets: Vec<(usize, usize)>,
 }
 
 impl GpuAvatar {
-    /// Uploads `avatar`; fails when a skin needs more joints than the GPU's textures hold.
-    pub fn new(context: &Context, avatar: Avatar, rig: Rig) -> Result<Self, String> {
+    /// Uploads `avatar`; `vrm` draws its VRM materials with MToon and swings its spring bones.
+    /// Fails when a skin needs more joints than the GPU's textures hold.
+    pub fn new(context: &Context, avatar: Avatar, rig: Rig, vrm: bool) -> Result<Self, String> {
         // SAFETY: a plain query of the current WebGL2 context.
         let max_texture_size =
             unsafe { context.get_parameter_i32(context::MAX_TEXTURE_SIZE) }.max(1) as u32;
@@ -263,6 +272,16 @@ impl GpuAvatar {
             .map(|m| Surface::new(context, m, &avatar.images))
             .collect();
         let fallback_material = Surface::fallback(context);
+        let mut mtoon_textures = MToonTextures::new(context);
+        let mtoon: Vec<Option<MToonSurface>> = avatar
+            .materials
+            .iter()
+            .map(|m| {
+                vrm.then(|| MToonSurface::new(m, &avatar.images, &mut mtoon_textures))
+                    .flatten()
+            })
+            .collect();
+        let springs = (vrm && !avatar.springs.is_empty()).then(|| SpringState::new(&avatar));
         let mut skins: Vec<Option<Rc<RefCell<SkinTexture>>>> = vec![None; avatar.skins.len()];
         let mut draws = Vec::new();
         for node in avatar.mesh_nodes() {
@@ -293,18 +312,17 @@ impl GpuAvatar {
                 });
             }
         }
-        let kind = |d: &Draw| {
-            let m = materials.get(d.material).unwrap_or(&fallback_material);
-            (m.transparent, if m.transparent { 0 } else { m.kind() })
-        };
-        // Stable: blended draws keep their order (they are drawn back to front as authored).
+        // Drawn in this order: opaque then blended (MToon ones in their render queue, as
+        // three-vrm sorts them), opaque ones grouped by program and material (fewer switches);
+        // the sort is stable, so blended draws otherwise keep the file's order.
         draws.sort_by_key(|d| {
-            let (transparent, program) = kind(d);
-            (
-                transparent,
-                program,
-                if transparent { 0 } else { d.material },
-            )
+            let toon = mtoon.get(d.material).and_then(Option::as_ref);
+            let plain = materials.get(d.material).unwrap_or(&fallback_material);
+            let transparent = toon.map_or(plain.transparent, MToonSurface::transparent);
+            let queue = toon.map_or(0, MToonSurface::render_order);
+            let program = if transparent { 0 } else { plain.kind() };
+            let material = if transparent { 0 } else { d.material };
+            (transparent, queue, program, material)
         });
         let head = rig.head;
         let rest_head = kamen_avatar::head_bounds(&avatar, head, GMat4::IDENTITY)
@@ -316,11 +334,28 @@ impl GpuAvatar {
         let mut driven_nodes: Vec<usize> = rig.bones.iter().map(|b| b.node).collect();
         driven_nodes.sort_unstable();
         driven_nodes.dedup();
+        // Morph targets the mapping moves, directly or through VRM expressions; eye bones a
+        // VRM's lookAt turns.
         let mut driven_targets: Vec<(usize, usize)> = rig
             .morphs
             .iter()
             .flat_map(|m| m.binds.iter().map(|&(mesh, t, _)| (mesh, t)))
+            .chain(rig.expressions.iter().flat_map(|d| {
+                avatar.expressions[d.expression]
+                    .binds
+                    .iter()
+                    .map(|&(mesh, t, _)| (mesh, t))
+            }))
             .collect();
+        if avatar.look_at.is_some() && rig.vrm {
+            driven_nodes.extend(
+                ["leftEye", "rightEye"]
+                    .iter()
+                    .filter_map(|b| avatar.humanoid.get(*b)),
+            );
+            driven_nodes.sort_unstable();
+            driven_nodes.dedup();
+        }
         driven_targets.sort_unstable();
         driven_targets.dedup();
         let pose = Pose::rest(&avatar);
@@ -337,6 +372,10 @@ impl GpuAvatar {
             skins,
             materials,
             fallback_material,
+            mtoon,
+            mtoon_textures,
+            springs,
+            last_update_us: None,
             driven_nodes,
             driven_targets,
         })
@@ -347,6 +386,25 @@ impl GpuAvatar {
     pub fn update(&mut self, now_us: u64) {
         if let Some(face) = self.timeline.sample(now_us) {
             self.rig.apply(&self.avatar, &face, &mut self.pose);
+        }
+        // Springs and UV animation run on the page's clock (a stalled tab skips ahead).
+        let dt = self
+            .last_update_us
+            .map_or(0.0, |last| now_us.saturating_sub(last) as f32 * 1e-6);
+        self.last_update_us = Some(now_us);
+        if let Some(springs) = &mut self.springs {
+            springs.advance(&self.avatar, &mut self.pose.rotations, dt);
+        }
+        for (i, surface) in self.mtoon.iter_mut().enumerate() {
+            if let Some(surface) = surface {
+                let shift = self
+                    .pose
+                    .expressions
+                    .materials
+                    .get(i)
+                    .and_then(Option::as_ref);
+                surface.update(shift, dt);
+            }
         }
         self.world = world_matrices(&self.avatar, &self.pose.rotations, self.placement);
         for (skin, texture) in self.avatar.skins.iter().zip(&self.skins) {
@@ -373,15 +431,37 @@ impl GpuAvatar {
         }
     }
 
-    pub fn render(&self, camera: &Camera, lights: &[&dyn Light]) {
+    pub fn render(&self, camera: &Camera, lights: &[&dyn Light], scene: &SceneLights) {
+        // In the order sorted at creation; MToon outlines right after their surfaces.
         for draw in &self.draws {
-            let material = self
-                .materials
-                .get(draw.material)
-                .unwrap_or(&self.fallback_material);
-            draw.geometry
-                .render_with_material(material.material(), camera, lights);
+            match self.mtoon_of(draw.material) {
+                Some(surface) => {
+                    for pass in surface.surface_passes(&self.mtoon_textures, scene) {
+                        draw.geometry.render_with_material(&pass, camera, lights);
+                    }
+                    if surface.has_outline() {
+                        let outline = surface.pass(&self.mtoon_textures, scene, true);
+                        let hull = Outlined {
+                            geometry: &draw.geometry,
+                            context: &draw.geometry.context,
+                        };
+                        hull.render_with_material(&outline, camera, lights);
+                    }
+                }
+                None => {
+                    let material = self
+                        .materials
+                        .get(draw.material)
+                        .unwrap_or(&self.fallback_material);
+                    draw.geometry
+                        .render_with_material(material.material(), camera, lights);
+                }
+            }
         }
+    }
+
+    fn mtoon_of(&self, material: usize) -> Option<&MToonSurface> {
+        self.mtoon.get(material).and_then(Option::as_ref)
     }
 
     /// The driven values for the newest received frame, as one JSON object (for the trace):
@@ -413,6 +493,44 @@ impl GpuAvatar {
             "seq": seq, "t_us": t_us, "received_us": received_us,
             "morphs": morphs, "bones": bones,
         })
+    }
+
+    /// Everything this avatar's next draw uses, for [`crate::snapshot`]: local rotations of
+    /// every node, morph weights of every mesh, placement, expressions after their overrides,
+    /// each MToon material's UV animation offsets.
+    pub fn snapshot(&self) -> serde_json::Value {
+        let rotations: Vec<[f32; 4]> = self.pose.rotations.iter().map(|q| q.to_array()).collect();
+        let expressions: serde_json::Map<String, serde_json::Value> = self
+            .avatar
+            .expressions
+            .iter()
+            .zip(&self.pose.expressions.applied)
+            .map(|(e, w)| (e.name.clone(), (*w).into()))
+            .collect();
+        serde_json::json!({
+            "rotations": rotations,
+            "weights": self.pose.weights,
+            "placement": self.placement.to_cols_array(),
+            "expressions": expressions,
+            "uv_animation": self.mtoon.iter().map(|m| m.as_ref().map(MToonSurface::uv_animation)).collect::<Vec<_>>(),
+        })
+    }
+
+    /// The VRM expressions' weights after their overrides (`None` without VRM expressions).
+    pub fn expression_weights(&self) -> Option<Vec<(&str, f32)>> {
+        (self.rig.vrm && !self.avatar.expressions.is_empty()).then(|| {
+            self.avatar
+                .expressions
+                .iter()
+                .zip(&self.pose.expressions.applied)
+                .map(|(e, w)| (e.name.as_str(), *w))
+                .collect()
+        })
+    }
+
+    /// The lookAt's yaw and pitch (degrees) this frame.
+    pub fn gaze(&self) -> Option<[f32; 2]> {
+        self.pose.expressions.gaze
     }
 
     /// World position of the head: the head bone, else the centre of the rest head bounds.

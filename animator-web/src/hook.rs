@@ -166,6 +166,20 @@ fn state(app: &App) -> JsValue {
                 set(&morphs, name, a.pose.weights[mesh][target].into());
             }
             set(&o, "morphs", morphs.into());
+            if let Some(weights) = a.expression_weights() {
+                let expressions = js_sys::Object::new();
+                for (name, w) in weights {
+                    set(&expressions, name, w.into());
+                }
+                set(&o, "expressions", expressions.into());
+            }
+            set(
+                &o,
+                "gaze",
+                a.gaze().map_or(JsValue::NULL, |[yaw, pitch]| {
+                    js_sys::Array::of2(&yaw.into(), &pitch.into()).into()
+                }),
+            );
             set(&o, "format", a.avatar.format_label().into());
             set(
                 &o,

@@ -166,7 +166,7 @@ impl App {
                     source.set_feed(slot.source.feed().clone());
                     let label = source.label();
                     slot.source = source;
-                    match GpuAvatar::new(&self.context, avatar, rig) {
+                    match GpuAvatar::new(&self.context, avatar, rig, self.params.vrm_rendering) {
                         Ok(mut gpu) => {
                             gpu.timeline.smoothing = self.params.smoothing;
                             slot.avatar = Some(gpu);

@@ -28,6 +28,19 @@ mat4 jointMatrix(float index) {
 }
 #endif
 
+#ifdef OUTLINE
+// MToon's outline (an inverted hull): the vertex pushed out along its skinned normal, by a
+// width in world units (mode 1) or a fraction of the screen's height (mode 2), scaled by the
+// green channel of a width texture when there is one — as three-vrm's mtoon.vert does.
+uniform mat4 viewMatrix;
+uniform mat4 projectionMatrix;
+uniform float outlineWidthFactor;
+uniform int outlineWidthMode;
+uniform int outlineWidthTextured;
+uniform sampler2D outlineWidthMultiplyTexture;
+uniform mat3 outlineWidthMultiplyTextureUvTransform;
+#endif
+
 out vec3 pos;
 out vec3 nor;
 out vec2 uvs;
@@ -38,18 +51,32 @@ void main() {
 #ifdef USE_SKIN
     // Joints place skinned vertices in the world (glTF ignores the mesh node's transform);
     // normals turn with the same matrix (joints are not sheared).
-    mat4 skin = joint_weights.x * jointMatrix(joint_indices.x)
-              + joint_weights.y * jointMatrix(joint_indices.y)
-              + joint_weights.z * jointMatrix(joint_indices.z)
-              + joint_weights.w * jointMatrix(joint_indices.w);
-    vec4 worldPosition = skin * vec4(position, 1.0);
-    nor = normalize(mat3(skin) * normal);
+    mat4 toWorld = joint_weights.x * jointMatrix(joint_indices.x)
+                 + joint_weights.y * jointMatrix(joint_indices.y)
+                 + joint_weights.z * jointMatrix(joint_indices.z)
+                 + joint_weights.w * jointMatrix(joint_indices.w);
+    vec3 worldNormal = mat3(toWorld) * normal;
 #else
-    vec4 worldPosition = modelMatrix * vec4(position, 1.0);
-    nor = normalize(normalMatrix * normal);
+    mat4 toWorld = modelMatrix;
+    vec3 worldNormal = normalMatrix * normal;
 #endif
+    vec4 worldPosition = toWorld * vec4(position, 1.0);
     gl_Position = viewProjection * worldPosition;
+#ifdef OUTLINE
+    // three-vrm's width is in world units whatever the model's scale: so is this offset.
+    vec3 outlineOffset = outlineWidthFactor * normalize(worldNormal);
+    if (outlineWidthTextured != 0) {
+        vec2 gltfUv = vec2(uv_coordinates.x, 1.0 - uv_coordinates.y);
+        outlineOffset *= texture(outlineWidthMultiplyTexture, (outlineWidthMultiplyTextureUvTransform * vec3(gltfUv, 1.0)).xy).g;
+    }
+    if (outlineWidthMode == 2) {
+        outlineOffset *= -(viewMatrix * worldPosition).z / projectionMatrix[1].y;
+    }
+    gl_Position = projectionMatrix * viewMatrix * vec4(worldPosition.xyz + outlineOffset, 1.0);
+    gl_Position.z += 1E-6 * gl_Position.w; // keeps the hull just behind the surface it grows from
+#endif
     pos = worldPosition.xyz / worldPosition.w;
+    nor = normalize(worldNormal);
     uvs = uv_coordinates;
     col = vec4(1.0);
     instance_id = 0;

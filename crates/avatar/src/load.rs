@@ -10,9 +10,13 @@ use serde_json::Value;
 use crate::LoadError;
 use crate::accessor::read_f32;
 use crate::budget::{Budget, LoadOptions};
+use crate::constraint;
+use crate::look_at::LookAt;
 use crate::material::MaterialReader;
 use crate::mesh::MeshReader;
 use crate::model::{Avatar, Format, Node, Skin};
+use crate::mtoon;
+use crate::spring::SpringBones;
 use crate::vrm;
 
 /// Required extensions kamen renders correctly.
@@ -136,10 +140,13 @@ impl Avatar {
         };
 
         let mut material_reader = MaterialReader::new(&gltf, &json, &buffers, resources);
-        let materials = gltf
+        let mut materials = gltf
             .materials()
             .map(|material| material_reader.material(&material, &mut budget))
             .collect::<Result<Vec<_>, _>>()?;
+        mtoon::parse(&json, &mut materials, &mut |info| {
+            material_reader.texture_ref(info, &mut budget)
+        })?;
         let images = material_reader.images;
 
         let mut mesh_reader = MeshReader::new(&buffers, &mut budget);
@@ -197,7 +204,10 @@ impl Avatar {
             }
         }
 
-        let (format, humanoid, expressions) = vrm::parse(&json, &nodes, &meshes)?;
+        let (format, humanoid, expressions) = vrm::parse(&json, &nodes, &meshes, &materials)?;
+        let springs = SpringBones::parse(&json, &nodes, &node_order)?;
+        let look_at = LookAt::parse(&json);
+        let constraints = constraint::parse(&json, &nodes, &node_order)?;
         let facing = if format == Format::Vrm0 {
             Quat::from_rotation_y(std::f32::consts::PI)
         } else {
@@ -215,6 +225,9 @@ impl Avatar {
             facing,
             humanoid,
             expressions,
+            springs,
+            look_at,
+            constraints,
         })
     }
 }
@@ -319,7 +332,13 @@ fn validate(gltf: &gltf::Gltf) -> Result<(), LoadError> {
     let mut errors = Vec::new();
     root.validate(root, gltf::json::Path::new, &mut |path, error| {
         let path = path().to_string();
-        if !path.starts_with("extensionsRequired") && !path.starts_with("extensionsUsed") {
+        // An accessor without a buffer view is all zeros (glTF 2.0 allows it; gltf-json wants
+        // a sparse part then, and glTF-Transform writes such morph targets).
+        let zeros = path.starts_with("accessors[")
+            && path.ends_with("].bufferView")
+            && matches!(error, gltf::json::validation::Error::Missing);
+        if !path.starts_with("extensionsRequired") && !path.starts_with("extensionsUsed") && !zeros
+        {
             errors.push(format!("{path}: {error}"));
         }
     });

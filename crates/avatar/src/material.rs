@@ -9,6 +9,7 @@ use crate::LoadError;
 use crate::budget::Budget;
 use crate::load::resolve_uri;
 use crate::model::{AlphaMode, Image, Material};
+use crate::mtoon::{TextureRef, Wrap};
 
 /// Reads materials, decoding each image they use once.
 pub(crate) struct MaterialReader<'a> {
@@ -71,6 +72,38 @@ impl<'a> MaterialReader<'a> {
             },
             alpha_cutoff: material.alpha_cutoff().unwrap_or(0.5),
             unlit: material.unlit(),
+            mtoon: None,
+        })
+    }
+
+    /// A texture info of the JSON (`{"index", "texCoord", "extensions"}`, as VRM extensions
+    /// name their textures) with its image, transform and UV set.
+    pub fn texture_ref(
+        &mut self,
+        info: &Value,
+        budget: &mut Budget,
+    ) -> Result<TextureRef, LoadError> {
+        let texture = info["index"]
+            .as_u64()
+            .and_then(|i| self.gltf.textures().nth(i as usize))
+            .ok_or_else(|| {
+                LoadError::Invalid(format!("a material names a missing texture: {info}"))
+            })?;
+        let transform = &info["extensions"]["KHR_texture_transform"];
+        let sampler = texture.sampler();
+        let wrap = |mode| match mode {
+            gltf::texture::WrappingMode::ClampToEdge => Wrap::ClampToEdge,
+            gltf::texture::WrappingMode::MirroredRepeat => Wrap::MirroredRepeat,
+            gltf::texture::WrappingMode::Repeat => Wrap::Repeat,
+        };
+        Ok(TextureRef {
+            wrap: [wrap(sampler.wrap_s()), wrap(sampler.wrap_t())],
+            image: self.texture_image(&texture, budget)?,
+            transform: json_uv_transform(transform),
+            uv_set: transform["texCoord"]
+                .as_u64()
+                .or(info["texCoord"].as_u64())
+                .unwrap_or(0) as u32,
         })
     }
 
@@ -148,8 +181,27 @@ impl<'a> MaterialReader<'a> {
 
 /// KHR_texture_transform's matrix: translation · rotation · scale, as its specification's GLSL.
 fn uv_transform(t: &gltf::texture::TextureTransform) -> Mat3 {
-    let (sin, cos) = t.rotation().sin_cos();
-    Mat3::from_translation(Vec2::from(t.offset()))
+    transform_matrix(Vec2::from(t.offset()), t.rotation(), Vec2::from(t.scale()))
+}
+
+fn transform_matrix(offset: Vec2, rotation: f32, scale: Vec2) -> Mat3 {
+    let (sin, cos) = rotation.sin_cos();
+    Mat3::from_translation(offset)
         * Mat3::from_cols(Vec3::new(cos, sin, 0.0), Vec3::new(-sin, cos, 0.0), Vec3::Z)
-        * Mat3::from_scale(Vec2::from(t.scale()))
+        * Mat3::from_scale(scale)
+}
+
+/// The same from the extension's JSON (identity where it is absent).
+fn json_uv_transform(t: &Value) -> Mat3 {
+    let pair = |key: &str, default: f32| {
+        Vec2::new(
+            t[key][0].as_f64().map_or(default, |x| x as f32),
+            t[key][1].as_f64().map_or(default, |x| x as f32),
+        )
+    };
+    transform_matrix(
+        pair("offset", 0.0),
+        t["rotation"].as_f64().unwrap_or(0.0) as f32,
+        pair("scale", 1.0),
+    )
 }

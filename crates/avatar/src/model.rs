@@ -10,6 +10,10 @@ use glam::{Mat3, Mat4, Quat, Vec3};
 use serde::{Deserialize, Serialize};
 
 use crate::LoadError;
+use crate::constraint::Constraint;
+use crate::look_at::LookAt;
+use crate::mtoon::MToon;
+use crate::spring::SpringBones;
 use crate::vrm::{Expression, Humanoid};
 
 /// A scene node with its rest transform.
@@ -93,6 +97,8 @@ pub struct Material {
     pub alpha_mode: AlphaMode,
     pub alpha_cutoff: f32,
     pub unlit: bool,
+    /// VRM's toon material, when the file uses it for this material.
+    pub mtoon: Option<Box<MToon>>,
 }
 
 /// A decoded image, RGBA8, rows from the top.
@@ -134,6 +140,11 @@ pub struct Avatar {
     pub facing: Quat,
     pub humanoid: Humanoid,
     pub expressions: Vec<Expression>,
+    /// VRM spring bones (none for plain glTF).
+    pub springs: SpringBones,
+    pub look_at: Option<LookAt>,
+    /// VRM node constraints, in evaluation order.
+    pub constraints: Vec<Constraint>,
 }
 
 impl Avatar {

@@ -410,7 +410,7 @@ fn vrm_look_expressions_take_the_gaze_from_the_eye_bones_and_arkit_eye_looks_fol
             kamen_avatar::vrm::Expression {
                 name: name.into(),
                 binds: vec![(mi, ti, 1.0)],
-                binary: false,
+                ..Default::default()
             }
         })
         .collect();

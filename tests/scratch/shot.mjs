@@ -1,0 +1,11 @@
+import { launchBrowser, startRelay, tempDir, waitHook } from '../browser/lib.mjs';
+const [query, out] = process.argv.slice(2);
+const relay = await startRelay({ configsDir: tempDir('x') });
+const { browser, close } = await launchBrowser();
+const page = await browser.newPage({ viewport: { width: 640, height: 400 } });
+await page.goto(`${relay.url}/?${query}`);
+await waitHook(page, () => window.kamen && window.kamen.ready && window.kamen.frames > 5, null, 60000);
+await page.waitForTimeout(500);
+await page.screenshot({ path: out });
+console.log(JSON.stringify((await page.evaluate(() => window.kamen)).errors));
+await close(); await relay.stop();
