@@ -34,7 +34,8 @@ stage "cargo test" cargo test --workspace --release
 # hostile files (a 100 000-node chain, a sparse-accessor bomb, image bombs) loading while the
 # page keeps answering within its memory budget.
 stage "build-web" scripts/build-web.sh
-stage "browser tests" bash -c 'cargo build --release -p kamen-relay -p kamen-tracker && node tests/browser/run.mjs && node tests/browser/hardening.mjs'
+stage "browser tests" bash -c 'cargo build --release -p kamen-relay -p kamen-tracker &&
+    node tests/browser/run.mjs && node tests/browser/layout.mjs && node tests/browser/hardening.mjs'
 # VRM against @pixiv/three-vrm in the same Chromium: kamen.vrm drawn by both from one snapshot
 # (neutral, expressions, head turned: mean colour difference ≤ 8/255, outlines in the same
 # places; images to docs/screenshots/vrm-*), springs swinging and settling in the page, and

@@ -109,13 +109,17 @@ export function removeDir(dir) {
  * Headless Chromium with software WebGL2, on a fresh profile. Always close it: `close()` ends
  * the browser process and removes the profile.
  */
-export async function launchBrowser() {
+export async function launchBrowser({ phone = false } = {}) {
   const profile = tempDir('kamen-chromium-');
+  // A phone: a 390 × 844 page at 3 device pixels per CSS pixel, driven by touch.
+  const device = phone
+    ? { viewport: { width: 390, height: 844 }, deviceScaleFactor: 3, isMobile: true, hasTouch: true }
+    : { viewport: { width: 960, height: 600 } };
   const context = await chromium.launchPersistentContext(profile, {
     executablePath: '/usr/bin/chromium',
     headless: true,
     timeout: 30000,
-    viewport: { width: 960, height: 600 },
+    ...device,
     // No --disable-gpu: it turns compositing to software, which reads every WebGL frame back
     // on the page's main thread (70–180 ms a frame here, so the page never answers within
     // 100 ms). With it on, SwiftShader renders in the GPU process as a real GPU would.
@@ -140,7 +144,7 @@ export async function launchBrowser() {
 }
 
 /** Opens the animator with the given query; returns the page once every avatar settled. */
-export async function openAnimator(browser, relay, query, { viewport = { width: 960, height: 600 }, timeout = 60000 } = {}) {
+export async function openAnimator(browser, relay, query, { viewport, timeout = 60000 } = {}) {
   const page = await browser.newPage({ viewport });
   const logs = [];
   page.on('console', (m) => logs.push(`${m.type()}: ${m.text()}`));
@@ -246,23 +250,27 @@ export async function thesisPublisher(browser, relay, front) {
   };
 }
 
-/** Copies the canvas region (CSS px) into the page's `window.__snaps[name]`. */
+/**
+ * Copies the canvas region (CSS px) of the next drawn frame into the page's
+ * `window.__snaps[name]` (the canvas does not keep its pixels: kamenCapture reads them right
+ * after drawing).
+ */
 export async function snapshot(page, name, rect) {
-  return page.evaluate(({ name, rect }) => {
+  return page.evaluate(async ({ name, rect }) => {
+    const frame = await window.kamenCapture();
     const canvas = document.getElementById('kamen-canvas');
-    const ratio = canvas.width / canvas.clientWidth;
-    const copy = document.createElement('canvas');
-    copy.width = canvas.width;
-    copy.height = canvas.height;
-    const g = copy.getContext('2d');
-    g.drawImage(canvas, 0, 0);
+    const ratio = frame.width / canvas.clientWidth;
     const [x, y, w, h] = rect ?? [0, 0, canvas.clientWidth, canvas.clientHeight];
     const clamp = (v, hi) => Math.max(0, Math.min(hi, Math.round(v)));
-    const x0 = clamp(x * ratio, canvas.width - 1);
-    const y0 = clamp(y * ratio, canvas.height - 1);
-    const x1 = clamp((x + w) * ratio, canvas.width);
-    const y1 = clamp((y + h) * ratio, canvas.height);
-    const data = g.getImageData(x0, y0, Math.max(1, x1 - x0), Math.max(1, y1 - y0)).data;
+    const x0 = clamp(x * ratio, frame.width - 1);
+    const y0 = clamp(y * ratio, frame.height - 1);
+    const x1 = Math.max(x0 + 1, clamp((x + w) * ratio, frame.width));
+    const y1 = Math.max(y0 + 1, clamp((y + h) * ratio, frame.height));
+    const data = new Uint8ClampedArray((x1 - x0) * (y1 - y0) * 4);
+    for (let row = y0; row < y1; row += 1) {
+      const from = (row * frame.width + x0) * 4;
+      data.set(frame.data.subarray(from, from + (x1 - x0) * 4), (row - y0) * (x1 - x0) * 4);
+    }
     window.__snaps = window.__snaps || {};
     window.__snaps[name] = data;
     let drawn = 0;

@@ -3,13 +3,15 @@
 // normals.
 // Outputs what three-d's materials read (pos, nor, uvs, col).
 uniform mat4 viewProjection;
-uniform mat4 modelMatrix;
 
 in vec3 position;
 in vec3 normal;
 in vec2 uv_coordinates;
 
-#ifdef USE_SKIN
+#ifndef USE_SKIN
+uniform mat4 modelMatrix;
+uniform mat3 normalMatrix;
+#else
 in vec4 joint_indices;
 in vec4 joint_weights;
 uniform sampler2D jointTexture;
@@ -46,35 +48,35 @@ out vec4 col;
 flat out int instance_id;
 
 void main() {
-    mat4 local2World = modelMatrix;
-    mat4 skin = mat4(1.0);
 #ifdef USE_SKIN
-    skin = joint_weights.x * jointMatrix(joint_indices.x)
-         + joint_weights.y * jointMatrix(joint_indices.y)
-         + joint_weights.z * jointMatrix(joint_indices.z)
-         + joint_weights.w * jointMatrix(joint_indices.w);
-    local2World = modelMatrix * skin;
+    // Joints place skinned vertices in the world (glTF ignores the mesh node's transform);
+    // normals turn with the same matrix (joints are not sheared).
+    mat4 toWorld = joint_weights.x * jointMatrix(joint_indices.x)
+                 + joint_weights.y * jointMatrix(joint_indices.y)
+                 + joint_weights.z * jointMatrix(joint_indices.z)
+                 + joint_weights.w * jointMatrix(joint_indices.w);
+    vec3 worldNormal = mat3(toWorld) * normal;
+#else
+    mat4 toWorld = modelMatrix;
+    vec3 worldNormal = normalMatrix * normal;
 #endif
-    vec4 worldPosition = local2World * vec4(position, 1.0);
+    vec4 worldPosition = toWorld * vec4(position, 1.0);
     gl_Position = viewProjection * worldPosition;
 #ifdef OUTLINE
-    vec3 objectNormal = normalize(mat3(skin) * normal);
-    vec4 skinned = skin * vec4(position, 1.0);
-    mat4 modelView = viewMatrix * modelMatrix;
-    float worldNormalLength = length(transpose(inverse(mat3(modelView))) * objectNormal);
-    vec3 outlineOffset = outlineWidthFactor * worldNormalLength * objectNormal;
+    // three-vrm's width is in world units whatever the model's scale: so is this offset.
+    vec3 outlineOffset = outlineWidthFactor * normalize(worldNormal);
     if (outlineWidthTextured != 0) {
         vec2 gltfUv = vec2(uv_coordinates.x, 1.0 - uv_coordinates.y);
         outlineOffset *= texture(outlineWidthMultiplyTexture, (outlineWidthMultiplyTextureUvTransform * vec3(gltfUv, 1.0)).xy).g;
     }
     if (outlineWidthMode == 2) {
-        outlineOffset *= -(modelView * skinned).z / projectionMatrix[1].y;
+        outlineOffset *= -(viewMatrix * worldPosition).z / projectionMatrix[1].y;
     }
-    gl_Position = projectionMatrix * modelView * vec4(outlineOffset + skinned.xyz, 1.0);
+    gl_Position = projectionMatrix * viewMatrix * vec4(worldPosition.xyz + outlineOffset, 1.0);
     gl_Position.z += 1E-6 * gl_Position.w; // keeps the hull just behind the surface it grows from
 #endif
     pos = worldPosition.xyz / worldPosition.w;
-    nor = normalize(transpose(inverse(mat3(local2World))) * normal);
+    nor = normalize(worldNormal);
     uvs = uv_coordinates;
     col = vec4(1.0);
     instance_id = 0;

@@ -1,0 +1,13 @@
+import { launchBrowser, startRelay, tempDir, waitHook, openAnimator, snapshot } from '../browser/lib.mjs';
+const relay = await startRelay({ configsDir: tempDir('x') });
+const { browser, close } = await launchBrowser();
+const page = await openAnimator(browser, relay, `gui=0&channel=r`);
+const f = () => page.evaluate(() => window.kamen.frames);
+console.log('frames', await f());
+console.log(await snapshot(page, 'a'));
+console.log('after capture', await f()); await page.waitForTimeout(1000); console.log('1s later', await f());
+await page.screenshot({ path: '/tmp/r.png' });
+console.log('after shot', await f()); await page.waitForTimeout(1000); console.log('1s later', await f());
+console.log(page.logs.join('\n'));
+console.log(JSON.stringify((await page.evaluate(() => window.kamen)).errors));
+await close(); await relay.stop();
