@@ -138,8 +138,11 @@ impl SkinnedGeometry {
             .iter()
             .map(|n| v3(*n))
             .collect();
-        self.positions.fill_subset(range.start as u32, &p);
-        self.normals.fill_subset(range.start as u32, &n);
+        // three-d's fill_subset hands its offset to bufferSubData unchanged: bytes, not
+        // vertices.
+        let offset = (range.start * std::mem::size_of::<Vec3>()) as u32;
+        self.positions.fill_subset(offset, &p);
+        self.normals.fill_subset(offset, &n);
     }
 }
 

@@ -83,20 +83,33 @@ function image({ width, height, data }) {
   return { width, height, rgba: Buffer.from(data, 'base64') };
 }
 
-/** The canvas's RGBA pixels (`canvasId`) as a Buffer, with its size. */
+/** A canvas's RGBA pixels (`canvasId`: the reference page's, which keeps them) with its size. */
 async function pixels(page, canvasId) {
   return image(await page.evaluate(`(${READ_CANVAS})(${JSON.stringify(canvasId)})`));
 }
 
-/** kamen's drawn frame and its snapshot, from the same animation frame. */
+/**
+ * kamen's next drawn frame (kamenCapture: the canvas keeps no pixels; read back right after the
+ * draw, un-premultiplied as a 2-D copy of a canvas gives them) and that frame's snapshot.
+ */
+const CAPTURE = `(async () => {
+  const frame = await window.kamenCapture();
+  // The same frame's state: kamenCapture resolves right after the frame that drew it.
+  const state = window.kamenPose();
+  const bytes = new Uint8Array(frame.data);
+  for (let i = 0; i < bytes.length; i += 4) {
+    const a = bytes[i + 3];
+    if (a > 0 && a < 255) for (let c = 0; c < 3; c += 1) bytes[i + c] = Math.min(255, Math.round((bytes[i + c] * 255) / a));
+  }
+  let text = '';
+  for (let i = 0; i < bytes.length; i += 0x8000) text += String.fromCharCode(...bytes.subarray(i, i + 0x8000));
+  return { state, canvas: { width: frame.width, height: frame.height, data: btoa(text) } };
+})()`;
+
 async function kamenFrame(page) {
   await page.evaluate(() => window.kamenPose());
   await settle(page, 2);
-  // One task: no animation frame runs between reading the state and the pixels.
-  const { state, canvas } = await page.evaluate(`(() => {
-    const state = window.kamenPose();
-    return { state, canvas: (${READ_CANVAS})('kamen-canvas') };
-  })()`);
+  const { state, canvas } = await page.evaluate(CAPTURE);
   return { state, image: image(canvas) };
 }
 
@@ -413,7 +426,7 @@ describe('compressed glTF in the page', () => {
       const k = await hook(page);
       assert.deepEqual(k.errors, [], `${avatar}: ${page.logs.join('\n')}`);
       await settle(page, 3);
-      return await pixels(page, 'kamen-canvas');
+      return (await kamenFrame(page)).image;
     } finally {
       await page.close();
     }
