@@ -128,16 +128,25 @@ describe('avatars load and render', () => {
     }
   });
 
-  test('the original VALID file names the unsupported extension on the page', async () => {
-    const page = await openAnimator(browser, relay, `avatar=/avatars/valid_white_m_1_casual.glb&gui=0&${BG}`);
+  test('a file requiring an unsupported extension names it on the page', async () => {
+    // (The original, meshopt-compressed VALID files load: tests/browser/vrm.mjs.)
+    const dir = tempDir('kamen-unsupported-');
+    const quad = JSON.parse(quadGltf(null));
+    quad.extensionsUsed.push('EXT_mesh_gpu_instancing');
+    quad.extensionsRequired = ['EXT_mesh_gpu_instancing'];
+    writeFileSync(path.join(dir, 'instanced.gltf'), JSON.stringify(quad));
+    const own = await startRelay({ configsDir: configs, args: ['--avatars', dir] });
+    const page = await openAnimator(browser, own, `avatar=/avatars/instanced.gltf&gui=0&${BG}`);
     try {
       const box = page.locator('#kamen-errors');
       await box.waitFor({ state: 'visible', timeout: 10000 });
       const text = await box.textContent();
-      assert.match(text, /EXT_meshopt_compression/);
-      assert.match(text, /valid_white_m_1_casual\.glb/);
+      assert.match(text, /instanced\.gltf: unsupported required glTF extension: EXT_mesh_gpu_instancing/);
+      assert.match(text, /the page also decodes EXT_meshopt_compression and KHR_draco_mesh_compression/);
     } finally {
       await page.close();
+      await own.stop();
+      removeDir(dir);
     }
   });
 

@@ -46,10 +46,13 @@ pub use skeleton::{Pose, head_bounds, joint_matrices, world_matrices};
 #[derive(Debug, thiserror::Error)]
 pub enum LoadError {
     #[error(
-        "unsupported required glTF extension{}: {} (kamen supports {})",
+        "unsupported required glTF extension{}: {} (kamen supports {}; the page also decodes \
+         {} and {})",
         if .0.len() > 1 { "s" } else { "" },
         .0.join(", "),
-        load::SUPPORTED_REQUIRED_EXTENSIONS.join(", ")
+        load::SUPPORTED_REQUIRED_EXTENSIONS.join(", "),
+        compressed::MESHOPT,
+        compressed::DRACO
     )]
     UnsupportedExtensions(Vec<String>),
     #[error("{0}")]
