@@ -4,6 +4,9 @@
 //! step, for VRM 1.0 and 0.x files built here (chains with rest rotations, center space, sphere,
 //! capsule, plane and inside colliders, a branching VRM 0.x group) and for kamen.vrm.
 
+#[path = "common/scratch.rs"]
+mod scratch_file;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -11,13 +14,12 @@ use std::process::Command;
 use glam::{Mat4, Quat, Vec3};
 use kamen_avatar::Avatar;
 use kamen_avatar::spring::{STEP, SpringState};
+use scratch_file::ScratchFile;
 use serde_json::{Value, json};
 
-/// Where this test writes its files.
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("kamen-springs-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temporary directory");
-    dir.join(name)
+/// A file of this test's in the temporary directory (removed when dropped).
+fn scratch(name: &str) -> ScratchFile {
+    ScratchFile::new("springs", name)
 }
 
 fn quat(axis: Vec3, angle: f32) -> [f32; 4] {
@@ -272,7 +274,7 @@ fn compare(model: &Path, head_name: &str) -> (f32, f32, usize) {
     (worst, swing, motion.len())
 }
 
-fn write(name: &str, doc: &Value) -> PathBuf {
+fn write(name: &str, doc: &Value) -> ScratchFile {
     let path = scratch(name);
     std::fs::write(&path, doc.to_string()).unwrap();
     path

@@ -7,6 +7,9 @@
 #[path = "common/vrm_files.rs"]
 mod vrm_files;
 
+#[path = "common/scratch.rs"]
+mod scratch_file;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -17,13 +20,13 @@ use kamen_avatar::look_at::LookAtKind;
 use kamen_avatar::skeleton::Pose;
 use kamen_avatar::vrm::ColorProperty;
 use kamen_avatar::{Avatar, Face, Rig};
+use scratch_file::ScratchFile;
 use serde_json::{Value, json};
 use vrm_files::{VrmParts, bind0, morph, vrm0, vrm1};
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("kamen-expressions-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+/// A file of this test's in the temporary directory (removed when dropped).
+fn scratch(name: &str) -> ScratchFile {
+    ScratchFile::new("expressions", name)
 }
 
 fn expressions() -> Value {
@@ -393,7 +396,7 @@ fn compare_mtoon(avatar: &Avatar, reference: &Value) -> usize {
     compared
 }
 
-fn write(name: &str, doc: &Value) -> PathBuf {
+fn write(name: &str, doc: &Value) -> ScratchFile {
     let path = scratch(name);
     std::fs::write(&path, doc.to_string()).unwrap();
     path
