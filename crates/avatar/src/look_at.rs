@@ -51,21 +51,23 @@ fn number(value: &Value) -> Option<f32> {
     value.as_f64().map(|v| v as f32)
 }
 
+/// The lookAt's kind, and the output scale its range maps default to (degrees for eye bones,
+/// a weight for expressions).
+fn kind_and_scale(expression: bool) -> (LookAtKind, f32) {
+    if expression {
+        (LookAtKind::Expression, 1.0)
+    } else {
+        (LookAtKind::Bone, 10.0)
+    }
+}
+
 impl LookAt {
     /// The lookAt of a VRM 1.0 or 0.x file, if it has one.
     pub(crate) fn parse(json: &Value) -> Option<LookAt> {
         let ext = &json["extensions"];
         if let Some(vrm1) = ext.get("VRMC_vrm") {
             let l = vrm1.get("lookAt")?;
-            let kind = match l["type"].as_str() {
-                Some("expression") => LookAtKind::Expression,
-                _ => LookAtKind::Bone,
-            };
-            let default_scale = if kind == LookAtKind::Expression {
-                1.0
-            } else {
-                10.0
-            };
+            let (kind, default_scale) = kind_and_scale(l["type"].as_str() == Some("expression"));
             let map = |v: &Value| RangeMap {
                 input_max: number(&v["inputMaxValue"])
                     .unwrap_or(90.0)
@@ -89,15 +91,8 @@ impl LookAt {
             });
         }
         let first_person = ext["VRM"].get("firstPerson")?;
-        let kind = match first_person["lookAtTypeName"].as_str() {
-            Some("BlendShape") => LookAtKind::Expression,
-            _ => LookAtKind::Bone,
-        };
-        let default_scale = if kind == LookAtKind::Expression {
-            1.0
-        } else {
-            10.0
-        };
+        let (kind, default_scale) =
+            kind_and_scale(first_person["lookAtTypeName"].as_str() == Some("BlendShape"));
         // VRM 0.x degree maps: xRange in, yRange out (the curve is ignored, as in three-vrm).
         let map = |v: &Value| RangeMap {
             input_max: number(&v["xRange"]).unwrap_or(90.0).max(INPUT_MAX_MINIMUM),

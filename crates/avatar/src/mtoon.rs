@@ -235,6 +235,18 @@ pub(crate) fn parse(
     Ok(())
 }
 
+/// A VRM 0.x material's alpha mode: blended, else cut out at `cutoff`, else opaque.
+fn set_alpha(material: &mut Material, transparent: bool, cutout: bool, cutoff: f32) {
+    material.alpha_mode = if transparent {
+        AlphaMode::Blend
+    } else if cutout {
+        AlphaMode::Mask
+    } else {
+        AlphaMode::Opaque
+    };
+    material.alpha_cutoff = if cutout { cutoff } else { 0.5 };
+}
+
 /// VRM 0.x's transparent render queues mapped onto VRM 1.0's offsets (three-vrm's
 /// `_populateRenderQueueMap`): the queues in use, in order, onto −9…0 (without z-write) and
 /// 0…9 (with).
@@ -359,15 +371,12 @@ fn vrm0_material(
     material.base_color_uv_set = 0;
     let render_queue_offset = queues.offset(p);
     if shader.starts_with("VRM/Unlit") {
-        let cutout = shader == "VRM/UnlitCutout";
-        material.alpha_mode = if transparent {
-            AlphaMode::Blend
-        } else if cutout {
-            AlphaMode::Mask
-        } else {
-            AlphaMode::Opaque
-        };
-        material.alpha_cutoff = if cutout { float("_Cutoff", 0.5) } else { 0.5 };
+        set_alpha(
+            material,
+            transparent,
+            shader == "VRM/UnlitCutout",
+            float("_Cutoff", 0.5),
+        );
         // An unlit material is MToon shaded entirely by its own colour.
         return Ok(MToon {
             shade_color: lit,
@@ -382,14 +391,7 @@ fn vrm0_material(
     // three-vrm, only its presence).
     let transparent = p["keywordMap"]["_ALPHABLEND_ON"].as_bool().unwrap_or(false);
     let cutout = p["keywordMap"]["_ALPHATEST_ON"].as_bool().unwrap_or(false);
-    material.alpha_mode = if transparent {
-        AlphaMode::Blend
-    } else if cutout {
-        AlphaMode::Mask
-    } else {
-        AlphaMode::Opaque
-    };
-    material.alpha_cutoff = if cutout { float("_Cutoff", 0.5) } else { 0.5 };
+    set_alpha(material, transparent, cutout, float("_Cutoff", 0.5));
     material.double_sided = float("_CullMode", 2.0) == 0.0;
 
     let shift = float("_ShadeShift", 0.0);

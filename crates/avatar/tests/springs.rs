@@ -4,17 +4,16 @@
 //! step, for VRM 1.0 and 0.x files built here (chains with rest rotations, center space, sphere,
 //! capsule, plane and inside colliders, a branching VRM 0.x group) and for kamen.vrm.
 
-#[path = "common/scratch.rs"]
-mod scratch_file;
+#[path = "common/reference.rs"]
+mod reference;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use glam::{Mat4, Quat, Vec3};
 use kamen_avatar::Avatar;
 use kamen_avatar::spring::{STEP, SpringState};
-use scratch_file::ScratchFile;
+use reference::{ScratchFile, run_reference};
 use serde_json::{Value, json};
 
 /// A file of this test's in the temporary directory (removed when dropped).
@@ -167,29 +166,9 @@ fn repo_root() -> PathBuf {
 
 /// Runs three-vrm on `model` with the head driven through `motion`.
 fn three_vrm(model: &Path, head: usize, motion: &[Quat], facing_y: f32) -> Value {
-    let root = repo_root();
-    assert!(
-        root.join("tests/node_modules/@pixiv/three-vrm").exists(),
-        "tests/node_modules lacks @pixiv/three-vrm: run `scripts/setup.sh --test` (or `cd tests && npm ci`)"
-    );
-    let name = model.file_name().unwrap().to_string_lossy().to_string();
-    let motion_file = scratch(&format!("{name}.motion.json"));
-    let out = scratch(&format!("{name}.three-vrm.json"));
     let rotations: Vec<[f32; 4]> = motion.iter().map(|q| q.to_array()).collect();
     let m = json!({"dt": STEP, "node": head, "rotations": rotations, "facing_y": facing_y});
-    std::fs::write(&motion_file, m.to_string()).unwrap();
-    let status = Command::new("node")
-        .arg(root.join("tests/vrm/springs.mjs"))
-        .args([model, &motion_file, &out])
-        .current_dir(root.join("tests"))
-        .status()
-        .expect("running node (Node.js runs three-vrm, the reference)");
-    assert!(
-        status.success(),
-        "tests/vrm/springs.mjs failed on {}",
-        model.display()
-    );
-    serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap()
+    run_reference("springs.mjs", model, &m, "springs")
 }
 
 fn load(path: &Path) -> Avatar {
@@ -280,12 +259,13 @@ fn write(name: &str, doc: &Value) -> ScratchFile {
     path
 }
 
-#[test]
-fn vrm1_springs_match_three_vrm_within_a_millimetre() {
-    let path = write("springs_vrm1.gltf", &vrm1_file());
+/// Writes `doc`, runs the head motion through kamen and three-vrm, and checks every joint
+/// stays within a millimetre of three-vrm's while the hair swings.
+fn springs_match_three_vrm(label: &str, file: &str, doc: &Value) {
+    let path = write(file, doc);
     let (worst, swing, steps) = compare(&path, "Head");
     println!(
-        "VRM 1.0 file: {steps} steps, largest difference from three-vrm {:.4} mm, hair swung up to {:.1} cm",
+        "{label}: {steps} steps, largest difference from three-vrm {:.4} mm, hair swung up to {:.1} cm",
         worst * 1e3,
         swing * 1e2
     );
@@ -293,15 +273,13 @@ fn vrm1_springs_match_three_vrm_within_a_millimetre() {
 }
 
 #[test]
+fn vrm1_springs_match_three_vrm_within_a_millimetre() {
+    springs_match_three_vrm("VRM 1.0 file", "springs_vrm1.gltf", &vrm1_file());
+}
+
+#[test]
 fn vrm0_springs_match_three_vrm_within_a_millimetre() {
-    let path = write("springs_vrm0.gltf", &vrm0_file());
-    let (worst, swing, steps) = compare(&path, "Head");
-    println!(
-        "VRM 0.x file: {steps} steps, largest difference from three-vrm {:.4} mm, hair swung up to {:.1} cm",
-        worst * 1e3,
-        swing * 1e2
-    );
-    assert!(swing > 0.01, "the motion swings the hair: {swing}");
+    springs_match_three_vrm("VRM 0.x file", "springs_vrm0.gltf", &vrm0_file());
 }
 
 /// The largest depth any node of the limp strand sinks into the head sphere over the motion

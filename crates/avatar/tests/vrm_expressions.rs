@@ -7,12 +7,11 @@
 #[path = "common/vrm_files.rs"]
 mod vrm_files;
 
-#[path = "common/scratch.rs"]
-mod scratch_file;
+#[path = "common/reference.rs"]
+mod reference;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use glam::Quat;
 use kamen_avatar::expression::evaluate;
@@ -20,7 +19,7 @@ use kamen_avatar::look_at::LookAtKind;
 use kamen_avatar::skeleton::Pose;
 use kamen_avatar::vrm::ColorProperty;
 use kamen_avatar::{Avatar, Face, Rig};
-use scratch_file::ScratchFile;
+use reference::{ScratchFile, run_reference};
 use serde_json::{Value, json};
 use vrm_files::{VrmParts, bind0, morph, vrm0, vrm1};
 
@@ -117,27 +116,7 @@ fn cases() -> Vec<Case> {
 }
 
 fn three_vrm(model: &Path, cases: &Value) -> Value {
-    let root = kamen_testdata::workspace_root();
-    assert!(
-        root.join("tests/node_modules/@pixiv/three-vrm").exists(),
-        "tests/node_modules lacks @pixiv/three-vrm: run `scripts/setup.sh --test` (or `cd tests && npm ci`)"
-    );
-    let name = model.file_name().unwrap().to_string_lossy().to_string();
-    let cases_file = scratch(&format!("{name}.cases.json"));
-    let out = scratch(&format!("{name}.three-vrm.json"));
-    std::fs::write(&cases_file, cases.to_string()).unwrap();
-    let status = Command::new("node")
-        .arg(root.join("tests/vrm/expressions.mjs"))
-        .args([model, &cases_file, &out])
-        .current_dir(root.join("tests"))
-        .status()
-        .expect("running node (Node.js runs three-vrm, the reference)");
-    assert!(
-        status.success(),
-        "tests/vrm/expressions.mjs failed on {}",
-        model.display()
-    );
-    serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap()
+    run_reference("expressions.mjs", model, cases, "expressions")
 }
 
 fn close(a: f32, b: f64, what: &str) {
