@@ -287,6 +287,8 @@ pub struct MToonSurface {
     colors: Colors,
     /// Texture offset and scale per slot after the expressions' texture transform binds.
     transforms: [GMat3; 8],
+    /// The outline width texture's, likewise.
+    outline_width_transform: GMat3,
     /// Accumulated UV animation: scroll x, scroll y, rotation phase.
     uv_animation: [f32; 3],
 }
@@ -327,6 +329,9 @@ impl MToonSurface {
         };
         Some(MToonSurface {
             transforms: slots.map(|t| t.map_or(GMat3::IDENTITY, |t| t.transform)),
+            outline_width_transform: params
+                .outline_width_texture
+                .map_or(GMat3::IDENTITY, |t| t.transform),
             params,
             alpha_mode: material.alpha_mode,
             alpha_cutoff: material.alpha_cutoff,
@@ -367,11 +372,13 @@ impl MToonSurface {
         {
             *offset += dt * speed;
         }
+        let rest_transform = |t: &Option<TextureRef>| t.map_or(GMat3::IDENTITY, |t| t.transform);
         let Some(shift) = shift else {
             self.colors = self.rest;
             for (t, slot) in self.transforms.iter_mut().zip(&self.textures) {
-                *t = slot.map_or(GMat3::IDENTITY, |s| s.transform);
+                *t = rest_transform(slot);
             }
+            self.outline_width_transform = rest_transform(&p.outline_width_texture);
             return;
         };
         let rgb = |c: [f32; 3]| [c[0], c[1], c[2], 1.0];
@@ -385,14 +392,21 @@ impl MToonSurface {
             rim: three(shift.color(ColorProperty::RimColor, rgb(r.rim))),
             outline: three(shift.color(ColorProperty::OutlineColor, rgb(r.outline))),
         };
-        // A texture transform bind moves each texture's offset and scale (its rotation stays),
-        // as three-vrm moves every texture of the material.
-        for (t, slot) in self.transforms.iter_mut().zip(&self.textures) {
-            let rest = slot.map_or(GMat3::IDENTITY, |s| s.transform);
+        // A texture transform bind moves the offset and scale (its rotation stays) of every
+        // texture the material samples at TEXCOORD_0 — not the MatCap, looked up by normal.
+        let shifted = |rest: GMat3| {
             let (scale, rotation, offset) = decompose(rest);
             let (offset, scale) = shift.texture(offset, scale);
-            *t = compose(scale, rotation, offset);
+            compose(scale, rotation, offset)
+        };
+        for ((t, slot), info) in self.transforms.iter_mut().zip(&self.textures).zip(&SLOTS) {
+            *t = if info.sampler == "matcapTexture" {
+                rest_transform(slot)
+            } else {
+                shifted(rest_transform(slot))
+            };
         }
+        self.outline_width_transform = shifted(rest_transform(&p.outline_width_texture));
     }
 
     /// The material for drawing this surface (or its outline) with `lights`.
@@ -586,11 +600,10 @@ impl Material for MToonPass<'_> {
                 "outlineWidthTextured",
                 p.outline_width_texture.is_some() as i32,
             );
-            let transform = p
-                .outline_width_texture
-                .map_or(GMat3::IDENTITY, |t| t.transform);
-            program
-                .use_uniform_if_required("outlineWidthMultiplyTextureUvTransform", m3(transform));
+            program.use_uniform_if_required(
+                "outlineWidthMultiplyTextureUvTransform",
+                m3(s.outline_width_transform),
+            );
             if let Some(t) = &p.outline_width_texture {
                 program.use_texture("outlineWidthMultiplyTexture", self.textures.get(t, false));
             }

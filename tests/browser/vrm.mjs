@@ -279,11 +279,11 @@ function withJson(glb, edit) {
 /**
  * kamen.vrm with every MToon feature its own materials leave unused, and without its ARKit
  * expressions (so the presets, with their overrides, are driven): MatCap, UV scroll and
- * rotation under a mask texture with a repeating sampler, a shading shift texture and an
- * outline width texture on the hair; emission (with KHR_materials_emissive_strength), a rim
- * multiply texture on the skin; a rim with lighting mix and a screen-width, lighting-mixed
+ * rotation under a mask texture with a repeating sampler and an outline width texture on the
+ * hair; emission (with KHR_materials_emissive_strength), a rim multiply texture and a shading
+ * shift texture on the skin; a rim with lighting mix and a screen-width, lighting-mixed
  * outline on the hoodie; a blended, double-sided, z-writing, normal-mapped mask in a later
- * render queue; cut-out accents.
+ * render queue; cut-out accents; colour and texture transform binds on `happy`.
  */
 function featuresVrm(glb) {
   return withJson(glb, (json) => {
@@ -298,14 +298,16 @@ function featuresVrm(glb) {
       matcapTexture: { index: 1 }, matcapFactor: [0.5, 0.45, 0.4],
       uvAnimationMaskTexture: { index: 3 },
       uvAnimationScrollXSpeedFactor: 0.05, uvAnimationScrollYSpeedFactor: -0.03, uvAnimationRotationSpeedFactor: 0.1,
-      shadingShiftTexture: { index: 3, scale: 0.4 },
       outlineWidthMultiplyTexture: { index: 3 },
     });
     material('Skin').emissiveFactor = [0.06, 0.02, 0.0];
     material('Skin').extensions = { ...material('Skin').extensions, KHR_materials_emissive_strength: { emissiveStrength: 2 } };
     json.extensionsUsed.push('KHR_materials_emissive_strength');
+    // (Not on the hair: three-vrm leaves a shading shift texture out of texture transform
+    // binds, which kamen applies to every TEXCOORD_0 texture, as the bind is defined.)
     Object.assign(mtoon('Skin'), {
       parametricRimColorFactor: [0.5, 0.3, 0.3], rimMultiplyTexture: { index: 0 }, parametricRimFresnelPowerFactor: 3,
+      shadingShiftTexture: { index: 3, scale: 0.4 },
     });
     Object.assign(mtoon('Hoodie'), {
       parametricRimColorFactor: [0.5, 0.25, 0.1], rimLightingMixFactor: 0.3, parametricRimFresnelPowerFactor: 2.5,
@@ -320,6 +322,22 @@ function featuresVrm(glb) {
     material('Accent').pbrMetallicRoughness.baseColorFactor[3] = 0.3;
     const vrm = json.extensions.VRMC_vrm;
     vrm.expressions.custom = {};
+    // happy (driven by the smiles) also tints the hair, greens the hoodie's rim and shade and
+    // moves the hair's and the mask's textures. Only materials of one primitive each: three-vrm
+    // applies a bind once per mesh using its material (twice for the skin, on the face and the
+    // neck), the specification and kamen once.
+    const index = (name) => json.materials.findIndex((m) => m.name === name);
+    Object.assign(vrm.expressions.preset.happy, {
+      materialColorBinds: [
+        { material: index('Hair'), type: 'color', targetValue: [1, 0.6, 0.7, 1] },
+        { material: index('Hoodie'), type: 'rimColor', targetValue: [0.1, 0.8, 0.2, 1] },
+        { material: index('Hoodie'), type: 'shadeColor', targetValue: [0.05, 0.3, 0.1, 1] },
+      ],
+      textureTransformBinds: [
+        { material: index('Hair'), offset: [0.08, 0.03], scale: [1.2, 1] },
+        { material: index('FoxMask'), offset: [0.05, 0], scale: [1, 1.1] },
+      ],
+    });
     return json;
   });
 }

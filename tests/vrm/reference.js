@@ -1,6 +1,7 @@
 // three-vrm (MToon, outlines, skinning, morph targets) drawing the frame kamen-animator drew:
 // the same camera, viewport, lights, node rotations (springs and constraints included), morph
-// weights and placement, taken from kamen's `kamenPose()` snapshot. Nothing is simulated here.
+// weights, expression weights (for material binds) and placement, taken from kamen's
+// `kamenPose()` snapshot. Nothing is simulated here.
 import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { VRMLoaderPlugin } from '@pixiv/three-vrm';
@@ -50,6 +51,10 @@ window.reference = {
     }
 
     const avatar = state.avatars[index];
+    // kamen's expression weights (after their overrides) for three-vrm's material colour and
+    // texture transform binds; the morph weights are then kamen's own, below.
+    for (const [name, weight] of Object.entries(avatar.expressions ?? {})) vrm.expressionManager?.setValue(name, weight);
+    vrm.expressionManager?.update();
     vrm.scene.matrix.fromArray(avatar.placement);
     // three-vrm's spring joints keep matrixAutoUpdate off (its simulation writes their
     // matrices): every node's matrix is rebuilt here from the rotation.
