@@ -22,6 +22,16 @@ fn m4(m: GMat4) -> Mat4 {
     Mat4::from(m.to_cols_array_2d())
 }
 
+/// Writes `values` into `buffer` from vertex `start` on. three-d 0.19's `fill_subset` hands
+/// its offset to WebGL's `bufferSubData` unchanged, as bytes (its doc says elements): the byte
+/// offset is given. (The buffer's count it keeps then grows past the truth; only `draw_arrays`
+/// would read it, and kamen draws with indices.)
+fn upload_range(buffer: &mut VertexBuffer<Vec3>, start: usize, values: &[GVec3]) {
+    let values: Vec<Vec3> = values.iter().map(|v| v3(*v)).collect();
+    let byte_offset = start * std::mem::size_of::<Vec3>();
+    buffer.fill_subset(byte_offset as u32, &values);
+}
+
 /// Joint matrices of one skin, on the GPU once per frame, shared by every primitive it deforms.
 struct SkinTexture {
     texture: Texture2D,
@@ -130,16 +140,12 @@ impl SkinnedGeometry {
 
     /// Uploads the morphed vertices in `range` (only those changed since the last upload).
     fn set_morphed(&mut self, morpher: &Morpher, range: std::ops::Range<usize>) {
-        let p: Vec<Vec3> = morpher.positions[range.clone()]
-            .iter()
-            .map(|p| v3(*p))
-            .collect();
-        let n: Vec<Vec3> = morpher.normals[range.clone()]
-            .iter()
-            .map(|n| v3(*n))
-            .collect();
-        self.positions.fill_subset(range.start as u32, &p);
-        self.normals.fill_subset(range.start as u32, &n);
+        upload_range(
+            &mut self.positions,
+            range.start,
+            &morpher.positions[range.clone()],
+        );
+        upload_range(&mut self.normals, range.start, &morpher.normals[range]);
     }
 }
 

@@ -88,15 +88,31 @@ async function pixels(page, canvasId) {
   return image(await page.evaluate(`(${READ_CANVAS})(${JSON.stringify(canvasId)})`));
 }
 
+/**
+ * kamen's next drawn frame (kamenCapture: its canvas keeps no pixels), un-premultiplied as a
+ * 2-D copy of a canvas gives them, so it compares with the reference page's pixels.
+ */
+const READ_KAMEN = `async () => {
+  const frame = await window.kamenCapture();
+  const bytes = new Uint8Array(frame.data);
+  for (let i = 0; i < bytes.length; i += 4) {
+    const a = bytes[i + 3];
+    if (a > 0 && a < 255) {
+      for (let c = 0; c < 3; c += 1) bytes[i + c] = Math.min(255, Math.round((bytes[i + c] * 255) / a));
+    }
+  }
+  let text = '';
+  for (let i = 0; i < bytes.length; i += 0x8000) text += String.fromCharCode(...bytes.subarray(i, i + 0x8000));
+  return { width: frame.width, height: frame.height, data: btoa(text), state: window.kamenPose() };
+}`;
+
 /** kamen's drawn frame and its snapshot, from the same animation frame. */
 async function kamenFrame(page) {
   await page.evaluate(() => window.kamenPose());
   await settle(page, 2);
-  // One task: no animation frame runs between reading the state and the pixels.
-  const { state, canvas } = await page.evaluate(`(() => {
-    const state = window.kamenPose();
-    return { state, canvas: (${READ_CANVAS})('kamen-canvas') };
-  })()`);
+  // The capture resolves right after the frame is drawn, before another can run.
+  const canvas = await page.evaluate(`(${READ_KAMEN})()`);
+  const { state } = canvas;
   return { state, image: image(canvas) };
 }
 
@@ -413,7 +429,7 @@ describe('compressed glTF in the page', () => {
       const k = await hook(page);
       assert.deepEqual(k.errors, [], `${avatar}: ${page.logs.join('\n')}`);
       await settle(page, 3);
-      return await pixels(page, 'kamen-canvas');
+      return image(await page.evaluate(`(${READ_KAMEN})()`));
     } finally {
       await page.close();
     }
