@@ -1,8 +1,20 @@
 #!/usr/bin/env python3
-"""MediaPipe Face Mesh reference landmarks for kamen-mesh's parity tests.
+"""MediaPipe reference output for kamen-mesh's parity tests, for both of its pipelines.
 
-Runs MediaPipe 0.10.21 itself (mp.solutions.face_mesh, refine_landmarks=True, otherwise its
-defaults) and writes what it finds to .deps/reference/face_mesh.json:
+Runs MediaPipe 0.10.21 itself and writes what it finds to .deps/reference/:
+
+face_landmarker.json: MediaPipe Tasks' FaceLandmarker (face_landmarker.task, num_faces=1,
+output_face_blendshapes and output_facial_transformation_matrixes on, otherwise its defaults):
+- photos: the two photos in IMAGE mode;
+- grid_static: every 15th frame of the six GRID clips, each on its own (IMAGE mode);
+- grid_video: every frame of each GRID clip in VIDEO mode (a fresh landmarker per clip),
+  timestamps from the clip's frame rate (frame i at i * 1000 / fps ms);
+- no_face: the no-face images below, IMAGE mode.
+Each face has its landmarks (pixels, as below), the 52 blendshape scores in MediaPipe's order
+and the 4x4 facial transformation matrix (rows).
+
+face_mesh.json: the legacy FaceMesh solution (mp.solutions.face_mesh, refine_landmarks=True,
+otherwise its defaults):
 
 - photos: astronaut.png and grace_hopper.jpg in static-image mode;
 - grid_static: every 15th frame of the six GRID clips, each on its own (static mode);
@@ -20,8 +32,9 @@ rgb24 -`), exactly as kamen_testdata::decode_video decodes, so both sides see th
 each image's sha256 is stored and the Rust test checks it. Landmarks are in pixels:
 [x * width, y * height, z * width] of MediaPipe's normalized landmarks.
 
-Run with the MediaPipe venv ($KAMEN_MEDIAPIPE_PYTHON, made by scripts/setup.sh --test). The
-output is rewritten only when this script, MediaPipe's version or an input file changes.
+Run with the MediaPipe venv ($KAMEN_MEDIAPIPE_PYTHON, made by scripts/setup.sh --test, which
+also fetches face_landmarker.task to $KAMEN_FACE_LANDMARKER_TASK). The output is rewritten only
+when this script, MediaPipe's version or an input file changes.
 """
 
 import argparse
@@ -36,6 +49,8 @@ import mediapipe as mp
 import numpy as np
 from mediapipe.python.solution_base import SolutionBase
 from mediapipe.python.solutions import face_mesh as mp_face_mesh
+from mediapipe.tasks.python import BaseOptions
+from mediapipe.tasks.python import vision
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 GRID_STATIC_STEP = 15
@@ -46,6 +61,19 @@ NO_FACE_REGIONS = [
     ("bbaf2n.mpg", 0, 0, 100, 288),  # studio background left of the speaker
 ]
 GENERATED_SIZE = (320, 240)
+
+
+def frame_rate(path):
+    """The video's frame rate (ffprobe's r_frame_rate, e.g. 25/1), 0 for a photo."""
+    rate = subprocess.run(
+        ["ffprobe", "-v", "error", "-select_streams", "v:0", "-show_entries", "stream=r_frame_rate", "-of", "csv=p=0", path],
+        check=True,
+        capture_output=True,
+        text=True,
+        stdin=subprocess.DEVNULL,
+    ).stdout.strip()
+    num, den = (int(v) for v in rate.split("/"))
+    return num / den if den else 0.0
 
 
 def decode(path):
@@ -132,6 +160,61 @@ class VideoFaceMesh(SolutionBase):
         )
 
 
+def face_landmarker_task():
+    return os.environ.get("KAMEN_FACE_LANDMARKER_TASK", os.path.join(ROOT, ".deps", "face_landmarker", "face_landmarker.task"))
+
+
+def face_landmarker(video):
+    """MediaPipe Tasks' FaceLandmarker with blendshapes and transformation matrices."""
+    options = vision.FaceLandmarkerOptions(
+        base_options=BaseOptions(model_asset_path=face_landmarker_task()),
+        running_mode=vision.RunningMode.VIDEO if video else vision.RunningMode.IMAGE,
+        num_faces=1,
+        output_face_blendshapes=True,
+        output_facial_transformation_matrixes=True,
+    )
+    return vision.FaceLandmarker.create_from_options(options)
+
+
+def landmarker_entry(name, image, result):
+    """An image's entry: per face its landmarks (pixels), 52 scores and 4x4 matrix."""
+    height, width, _ = image.shape
+    faces = []
+    for i, landmarks in enumerate(result.face_landmarks):
+        scores = result.face_blendshapes[i] if i < len(result.face_blendshapes) else []
+        matrix = result.facial_transformation_matrixes[i] if i < len(result.facial_transformation_matrixes) else None
+        faces.append({
+            "landmarks": [[round(p.x * width, 4), round(p.y * height, 4), round(p.z * width, 4)] for p in landmarks],
+            "blendshapes": [round(c.score, 6) for c in scores],
+            "blendshape_names": [c.category_name for c in scores],
+            # Unrounded: rotations are compared to well under a degree.
+            "matrix": None if matrix is None else [[float(v) for v in row] for row in matrix],
+        })
+    return {
+        "name": name,
+        "width": width,
+        "height": height,
+        "rgb_sha256": sha256(np.ascontiguousarray(image).tobytes()),
+        "faces": faces,
+    }
+
+
+def landmarker_image(landmarker, name, image):
+    return landmarker_entry(name, image, landmarker.detect(mp.Image(image_format=mp.ImageFormat.SRGB, data=np.ascontiguousarray(image))))
+
+
+def landmarker_video(clip, frames, fps):
+    """Every frame of a clip in VIDEO mode, frame i at i * 1000 / fps ms."""
+    landmarker = face_landmarker(video=True)
+    out = []
+    for i, frame in enumerate(frames):
+        timestamp_ms = int(i * 1000 / fps)
+        result = landmarker.detect_for_video(mp.Image(image_format=mp.ImageFormat.SRGB, data=frame), timestamp_ms)
+        out.append(dict(landmarker_entry(f"{clip}#{i}", frame, result), timestamp_ms=timestamp_ms))
+    landmarker.close()
+    return out
+
+
 def rect_of(r):
     return [r.x_center, r.y_center, r.width, r.height, r.rotation]
 
@@ -216,7 +299,7 @@ def main():
     photos = {name: os.path.join(photos_dir, name) for name in ("astronaut.png", "grace_hopper.jpg")}
     grid_dir = os.path.join(media, "video", "grid")
     clips = sorted(f[:-4] for f in os.listdir(grid_dir) if f.endswith(".mpg"))
-    inputs = list(photos.values()) + [os.path.join(grid_dir, c + ".mpg") for c in clips]
+    inputs = list(photos.values()) + [os.path.join(grid_dir, c + ".mpg") for c in clips] + [face_landmarker_task()]
 
     stamp = hashlib.sha256()
     with open(__file__, "rb") as f:
@@ -227,11 +310,10 @@ def main():
             stamp.update(os.path.basename(path).encode() + hashlib.sha256(f.read()).digest())
     stamp = stamp.hexdigest()
     out_path = os.path.join(args.out, "face_mesh.json")
-    if not args.force and os.path.exists(out_path):
-        with open(out_path) as f:
-            if json.load(f).get("stamp") == stamp:
-                print(f"[reference] {out_path} is up to date")
-                return 0
+    landmarker_path = os.path.join(args.out, "face_landmarker.json")
+    if not args.force and all(stamp_of(p) == stamp for p in (out_path, landmarker_path)):
+        print(f"[reference] {out_path} and {landmarker_path} are up to date")
+        return 0
 
     sources = {name: decode(path)[0] for name, path in photos.items()}
     frames = {clip: decode(os.path.join(grid_dir, clip + ".mpg")) for clip in clips}
@@ -246,30 +328,53 @@ def main():
         for clip in clips
         for i in range(0, len(frames[clip]), GRID_STATIC_STEP)
     ]
-    no_face = []
-    for source, x, y, w, h in NO_FACE_REGIONS:
-        region = np.ascontiguousarray(sources[source][y : y + h, x : x + w])
-        no_face.append(dict(entry(f"{source}[{x},{y},{w},{h}]", region, static.process(region)), source=source, box=[x, y, w, h]))
-    scene = generated_scene(*GENERATED_SIZE)
-    no_face.append(dict(entry("generated", scene, static.process(scene)), source="generated"))
-    ref["no_face"] = no_face
+    # (name, image, where the Rust test finds it)
+    no_face = [
+        (f"{source}[{x},{y},{w},{h}]", np.ascontiguousarray(sources[source][y : y + h, x : x + w]), {"source": source, "box": [x, y, w, h]})
+        for source, x, y, w, h in NO_FACE_REGIONS
+    ]
+    no_face.append(("generated", generated_scene(*GENERATED_SIZE), {"source": "generated"}))
+    ref["no_face"] = [dict(entry(name, image, static.process(image)), **where) for name, image, where in no_face]
     static.close()
 
     ref["grid_video"] = {clip: video_entries(clip, frames[clip]) for clip in clips}
     ref["grid_video_self"] = {clip: self_sensitivity(frames[clip]) for clip in clips}
 
+    write(out_path, ref)
+
+    landmarker = face_landmarker(video=False)
+    lm = {"stamp": stamp, "mediapipe": mp.__version__, "grid_static_step": GRID_STATIC_STEP}
+    lm["photos"] = [landmarker_image(landmarker, name, image) for name, image in sources.items() if name in photos]
+    lm["grid_static"] = [
+        landmarker_image(landmarker, f"{clip}#{i}", frames[clip][i]) for clip in clips for i in range(0, len(frames[clip]), GRID_STATIC_STEP)
+    ]
+    lm["no_face"] = [dict(landmarker_image(landmarker, name, image), **where) for name, image, where in no_face]
+    landmarker.close()
+    lm["grid_video"] = {clip: landmarker_video(clip, frames[clip], frame_rate(os.path.join(grid_dir, clip + ".mpg"))) for clip in clips}
+    write(landmarker_path, lm)
+    return 0
+
+
+def stamp_of(path):
+    try:
+        with open(path) as f:
+            return json.load(f).get("stamp")
+    except (OSError, ValueError):
+        return None
+
+
+def write(path, ref):
     for e in ref["no_face"]:
         if e["faces"]:
-            print(f"[reference] warning: MediaPipe finds a face in the no-face image {e['name']}", file=sys.stderr)
-    os.makedirs(args.out, exist_ok=True)
-    tmp = out_path + ".tmp"
+            print(f"[reference] warning: MediaPipe finds a face in the no-face image {e['name']} ({path})", file=sys.stderr)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    tmp = path + ".tmp"
     with open(tmp, "w") as f:
         json.dump(ref, f, separators=(",", ":"))
-    os.replace(tmp, out_path)
+    os.replace(tmp, path)
     found = sum(len(e["faces"]) > 0 for clip in ref["grid_video"].values() for e in clip)
     total = sum(len(clip) for clip in ref["grid_video"].values())
-    print(f"[reference] wrote {out_path}: faces in {found}/{total} video frames")
-    return 0
+    print(f"[reference] wrote {path}: faces in {found}/{total} video frames")
 
 
 if __name__ == "__main__":

@@ -14,5 +14,8 @@ export KAMEN_ORT_OPENVINO_DYLIB=${KAMEN_ORT_OPENVINO_DYLIB:-$KAMEN_DEPS/onnxrunt
 # Real faces and avatars for tests and benchmarks; read in place, never copied.
 export KAMEN_MEDIA_DIR=${KAMEN_MEDIA_DIR:-$KAMEN_ROOT/../shared/media}
 export KAMEN_PHOTOS_DIR=${KAMEN_PHOTOS_DIR:-$KAMEN_DEPS/photos}
+# MediaPipe's Face Landmarker bundle (models/convert.sh converts it; the MediaPipe reference runs it).
+export KAMEN_FACE_LANDMARKER_TASK=${KAMEN_FACE_LANDMARKER_TASK:-$KAMEN_DEPS/face_landmarker/face_landmarker.task}
+export KAMEN_FACE_LANDMARKER_TASK_SHA256=64184e229b263107bc2b804c6625db1341ff2bb731874b0bcc2fe6544e0bc9ff
 export KAMEN_MEDIAPIPE_PYTHON=${KAMEN_MEDIAPIPE_PYTHON:-$KAMEN_DEPS/venv-mediapipe/bin/python}
 export PATH="$HOME/.cargo/bin:$PATH"

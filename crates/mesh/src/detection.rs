@@ -1,5 +1,5 @@
-//! BlazeFace short-range post-processing, as in MediaPipe's `face_detection.pbtxt`:
-//! SSD anchors (`SsdAnchorsCalculator`), box and keypoint decoding
+//! BlazeFace short-range post-processing, as in MediaPipe's `face_detection.pbtxt` and
+//! `face_detector_graph.cc`: SSD anchors (`SsdAnchorsCalculator`), box and keypoint decoding
 //! (`TensorsToDetectionsCalculator`), weighted non-maximum suppression
 //! (`NonMaxSuppressionCalculator`) and projection out of the letterboxed tensor
 //! (`DetectionProjectionCalculator`).
@@ -13,8 +13,6 @@ pub(crate) const NUM_COORDS: usize = 16;
 pub(crate) const NUM_KEYPOINTS: usize = 6;
 /// Raw scores are clipped to +-100 before the sigmoid.
 const SCORE_CLIPPING: f32 = 100.0;
-/// Weighted NMS merges boxes overlapping more than this (intersection over union).
-const MIN_SUPPRESSION_IOU: f32 = 0.3;
 
 /// A detected face, coordinates normalized to the tensor (before projection) or the image.
 #[derive(Debug, Clone, PartialEq)]
@@ -125,9 +123,12 @@ fn bbox(d: &Detection) -> [f32; 4] {
 }
 
 /// MediaPipe's weighted non-maximum suppression: the best remaining detection absorbs all
-/// that overlap it by more than 0.3 IoU, its box and keypoints becoming their
-/// score-weighted mean (its score stays its own).
-pub(crate) fn weighted_nms(mut detections: Vec<Detection>) -> Vec<Detection> {
+/// that overlap it by more than `min_suppression_iou` (FaceMesh 0.3, the Face Landmarker
+/// 0.5), its box and keypoints becoming their score-weighted mean (its score stays its own).
+pub(crate) fn weighted_nms(
+    mut detections: Vec<Detection>,
+    min_suppression_iou: f32,
+) -> Vec<Detection> {
     detections.sort_by(|a, b| b.score.total_cmp(&a.score));
     let mut remaining: Vec<usize> = (0..detections.len()).collect();
     let mut out = Vec::new();
@@ -135,7 +136,7 @@ pub(crate) fn weighted_nms(mut detections: Vec<Detection>) -> Vec<Detection> {
         let top = &detections[first];
         let (candidates, rest): (Vec<usize>, Vec<usize>) = remaining
             .iter()
-            .partition(|&&i| iou(bbox(&detections[i]), bbox(top)) > MIN_SUPPRESSION_IOU);
+            .partition(|&&i| iou(bbox(&detections[i]), bbox(top)) > min_suppression_iou);
         let mut merged = top.clone();
         if !candidates.is_empty() {
             let (mut xmin, mut ymin, mut xmax, mut ymax, mut total) =
@@ -251,11 +252,14 @@ mod tests {
 
     #[test]
     fn weighted_nms_merges_overlaps_and_keeps_separate_faces() {
-        let merged = weighted_nms(vec![
-            det(0.6, 0.12, 0.1, 0.2),
-            det(0.9, 0.1, 0.1, 0.2),
-            det(0.8, 0.6, 0.6, 0.2),
-        ]);
+        let merged = weighted_nms(
+            vec![
+                det(0.6, 0.12, 0.1, 0.2),
+                det(0.9, 0.1, 0.1, 0.2),
+                det(0.8, 0.6, 0.6, 0.2),
+            ],
+            0.3,
+        );
         assert_eq!(merged.len(), 2);
         assert_eq!(merged[0].score, 0.9);
         let want = (0.9 * 0.1 + 0.6 * 0.12) / 1.5;
@@ -265,6 +269,14 @@ mod tests {
         // A lone detection goes through the same weighting (float rounding aside).
         assert_eq!(merged[1].score, 0.8);
         assert!((merged[1].xmin - 0.6).abs() < 1e-6 && (merged[1].width - 0.2).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_overlap_threshold_decides_what_merges() {
+        // IoU 0.6 / 1.4 = 0.43: merged at FaceMesh's 0.3, kept apart at the Landmarker's 0.5.
+        let pair = || vec![det(0.9, 0.0, 0.0, 1.0), det(0.8, 0.4, 0.0, 1.0)];
+        assert_eq!(weighted_nms(pair(), 0.3).len(), 1);
+        assert_eq!(weighted_nms(pair(), 0.5).len(), 2);
     }
 
     #[test]

@@ -1,13 +1,17 @@
-//! From the attention model's output tensors to 478 landmarks in the image:
-//! `TensorsToLandmarksCalculator`, `LandmarksRefinementCalculator` (with the index maps of
-//! `tensors_to_face_landmarks_with_attention.pbtxt`) and `LandmarkProjectionCalculator`.
+//! From the landmark models' output tensors to 478 landmarks in the image:
+//! `TensorsToLandmarksCalculator`, for FaceMesh's attention model with
+//! `LandmarksRefinementCalculator` (the index maps of
+//! `tensors_to_face_landmarks_with_attention.pbtxt`), then `LandmarkProjectionCalculator`.
 
-use crate::rect::NormRect;
+use crate::rect::{NormRect, sub_rect_to_image_matrix};
+use crate::warp::RotatedRect;
 
 /// Landmarks of the refined mesh: 468 mesh points and 5 per iris.
 pub const NUM_LANDMARKS: usize = 478;
-/// Side of the landmark model's square input.
-pub(crate) const INPUT_SIZE: usize = 192;
+/// Side of FaceMesh's attention landmark model's square input.
+pub(crate) const ATTENTION_INPUT_SIZE: usize = 192;
+/// Side of the Face Landmarker's landmark model's square input.
+pub(crate) const LANDMARKER_INPUT_SIZE: usize = 256;
 const MESH_POINTS: usize = 468;
 
 /// Lips refinement (80 points) in the mesh's numbering.
@@ -53,9 +57,19 @@ pub(crate) struct RawLandmarks<'a> {
     pub right_iris: &'a [f32],
 }
 
-/// The 478 refined landmarks normalized to the crop (z scaled like x).
+/// The Face Landmarker's 478 landmarks (x, y, z in crop pixels) normalized to the crop (z
+/// scaled like x).
+pub(crate) fn decode(raw: &[f32]) -> Vec<[f32; 3]> {
+    let size = LANDMARKER_INPUT_SIZE as f32;
+    raw.chunks_exact(3)
+        .take(NUM_LANDMARKS)
+        .map(|p| [p[0] / size, p[1] / size, p[2] / size / 1.0])
+        .collect()
+}
+
+/// The attention model's 478 refined landmarks normalized to the crop (z scaled like x).
 pub(crate) fn refine(raw: &RawLandmarks<'_>) -> Vec<[f32; 3]> {
-    let size = INPUT_SIZE as f32;
+    let size = ATTENTION_INPUT_SIZE as f32;
     let mut out = vec![[0f32; 3]; NUM_LANDMARKS];
     for (i, p) in raw.mesh.chunks_exact(3).take(MESH_POINTS).enumerate() {
         out[i] = [p[0] / size, p[1] / size, p[2] / size / 1.0];
@@ -83,7 +97,8 @@ pub(crate) fn refine(raw: &RawLandmarks<'_>) -> Vec<[f32; 3]> {
     out
 }
 
-/// Maps landmarks normalized to the (rotated) crop `rect` into the image (normalized).
+/// Maps landmarks normalized to the (rotated) crop `rect` into the image (normalized), as
+/// FaceMesh's graph does (`NORM_RECT` alone: z scaled by the rect's normalized width).
 pub(crate) fn project(landmarks: &mut [[f32; 3]], rect: &NormRect) {
     let (sin, cos) = rect.rotation.sin_cos();
     for l in landmarks {
@@ -95,6 +110,39 @@ pub(crate) fn project(landmarks: &mut [[f32; 3]], rect: &NormRect) {
             ny * rect.height + rect.y_center,
             l[2] * rect.width,
         ];
+    }
+}
+
+/// The Face Landmarker's projection (`NORM_RECT` with `IMAGE_DIMENSIONS`): x and y through the
+/// rect's transformation matrix, z scaled by the length of the rect's unit x axis in the
+/// normalized image, which is right for a rect that is not square in normalized units.
+pub(crate) fn project_with_matrix(
+    landmarks: &mut [[f32; 3]],
+    rect: &NormRect,
+    width: usize,
+    height: usize,
+) {
+    let (w, h) = (width as f32, height as f32);
+    let roi = RotatedRect {
+        center_x: rect.x_center * w,
+        center_y: rect.y_center * h,
+        width: rect.width * w,
+        height: rect.height * h,
+        rotation: rect.rotation,
+    };
+    let m = sub_rect_to_image_matrix(&roi, width, height);
+    let xy = |x: f32, y: f32, z: f32| {
+        [
+            x * m[0] + y * m[1] + z * m[2] + m[3],
+            x * m[4] + y * m[5] + z * m[6] + m[7],
+        ]
+    };
+    // CalculateZScale: |(1, 0) - (0, 0)| after projection (std::pow makes it double).
+    let (a, b) = (xy(0.0, 0.0, 0.0), xy(1.0, 0.0, 0.0));
+    let z_scale = (((b[0] - a[0]) as f64).powi(2) + ((b[1] - a[1]) as f64).powi(2)).sqrt() as f32;
+    for l in landmarks {
+        let [x, y] = xy(l[0], l[1], l[2]);
+        *l = [x, y, z_scale * l[2]];
     }
 }
 
@@ -143,6 +191,15 @@ mod tests {
     }
 
     #[test]
+    fn landmarker_points_are_divided_by_the_crop_side() {
+        let raw: Vec<f32> = (0..NUM_LANDMARKS * 3).map(|i| i as f32).collect();
+        let out = decode(&raw);
+        assert_eq!(out.len(), NUM_LANDMARKS);
+        assert_eq!(out[0], [0.0, 1.0 / 256.0, 2.0 / 256.0]);
+        assert_eq!(out[477][2], (477.0 * 3.0 + 2.0) / 256.0);
+    }
+
+    #[test]
     fn projection_rotates_scales_and_shifts() {
         let rect = NormRect {
             x_center: 0.5,
@@ -160,5 +217,57 @@ mod tests {
             lm[0]
         );
         assert!((lm[0][2] - 0.02).abs() < 1e-7);
+    }
+
+    #[test]
+    fn matrix_projection_agrees_on_square_rects_and_scales_depth_by_the_true_width() {
+        // 0.2 x 0.25 of a 500x400 image: 100 x 100 px, turned a quarter.
+        let rect = NormRect {
+            x_center: 0.5,
+            y_center: 0.4,
+            width: 0.2,
+            height: 0.25,
+            rotation: std::f32::consts::FRAC_PI_2,
+        };
+        let mut by_matrix = vec![[1.0, 0.5, 0.1], [0.25, 0.75, -0.2]];
+        project_with_matrix(&mut by_matrix, &rect, 500, 400);
+        // The crop's right edge midpoint lands 50 px below the centre: (250, 210) px.
+        assert!(
+            (by_matrix[0][0] * 500.0 - 250.0).abs() < 1e-3,
+            "{:?}",
+            by_matrix[0]
+        );
+        assert!(
+            (by_matrix[0][1] * 400.0 - 210.0).abs() < 1e-3,
+            "{:?}",
+            by_matrix[0]
+        );
+        // Turned a quarter, the crop's x axis runs down the image: 100 px of the 400 px
+        // height is 0.25 of it, so z (normalized like x) is scaled by 100 / 500 = 0.2... of
+        // the image's width at rotation 0 but by the axis' length 0.25 here.
+        assert!((by_matrix[0][2] - 0.025).abs() < 1e-6, "{:?}", by_matrix[0]);
+        let mut by_rect = vec![[1.0, 0.5, 0.1], [0.25, 0.75, -0.2]];
+        project(
+            &mut by_rect,
+            &NormRect {
+                rotation: 0.0,
+                ..rect
+            },
+        );
+        let mut unturned = vec![[1.0, 0.5, 0.1], [0.25, 0.75, -0.2]];
+        project_with_matrix(
+            &mut unturned,
+            &NormRect {
+                rotation: 0.0,
+                ..rect
+            },
+            500,
+            400,
+        );
+        for (a, b) in by_rect.iter().zip(&unturned) {
+            for k in 0..3 {
+                assert!((a[k] - b[k]).abs() < 1e-6, "{a:?} vs {b:?}");
+            }
+        }
     }
 }

@@ -1,38 +1,54 @@
-//! kamen-mesh: MediaPipe Face Mesh (`FaceMesh(refine_landmarks=True)`, the
-//! `face_landmark_front_cpu` graph of mediapipe 0.10.21) reproduced in Rust on RGB pixels.
+//! kamen-mesh: MediaPipe's face landmarks reproduced in Rust on RGB pixels, with either of
+//! MediaPipe's two face pipelines (mediapipe 0.10.21), chosen by [`MeshConfig::model`]:
 //!
-//! BlazeFace short-range finds faces; the attention landmark model gives 478 points (468 mesh,
-//! 10 iris) in a rotated crop around each; in video mode the next frame's crop comes from the
-//! current landmarks, so the detector runs only when a face is lost. Models are the MediaPipe
-//! ones converted to ONNX (models/), run by ONNX Runtime through `ort` with its OpenVINO
-//! provider by default; every step around them (crop sampling bit for bit, anchors, NMS,
-//! rectangles, refinement) follows MediaPipe's calculators, so the landmarks match MediaPipe's
-//! to a fraction of a pixel (see tests/parity.rs).
+//! - [`MeshModel::Landmarker`] (the default): MediaPipe Tasks' Face Landmarker
+//!   (`face_landmarker_graph`): 478 landmarks from its newer landmark model, the 52 blendshape
+//!   scores of its blendshape model and the facial transformation matrix of its face geometry
+//!   pipeline.
+//! - [`MeshModel::FaceMesh`]: the legacy `FaceMesh(refine_landmarks=True)` solution
+//!   (`face_landmark_front_cpu`): 478 landmarks from the attention model.
+//!
+//! Both find faces with BlazeFace short-range and compute landmarks in a rotated crop around
+//! each; in video mode the next frame's crop comes from the current landmarks, so the detector
+//! runs only when a face is lost. Models are MediaPipe's own converted to ONNX (models/), run by
+//! ONNX Runtime through `ort` with its OpenVINO provider by default; every step around them
+//! (crop sampling bit for bit, anchors, NMS, rectangles, refinement, smoothing, geometry)
+//! follows MediaPipe's calculators, so the results match MediaPipe's (see tests/).
 //!
 //! ```no_run
-//! use kamen_mesh::{FaceMesh, ImageView, MeshConfig};
+//! use kamen_mesh::{BLENDSHAPE_NAMES, FaceMesh, ImageView, MeshConfig};
 //! # fn main() -> Result<(), kamen_mesh::MeshError> {
 //! let mut mesh = FaceMesh::new(&MeshConfig::default())?;
 //! let (width, height, rgb) = (640, 480, vec![0u8; 640 * 480 * 3]);
-//! for face in mesh.process(ImageView { width, height, data: &rgb })? {
+//! for face in mesh.process_at(ImageView { width, height, data: &rgb }, 0)? {
 //!     let nose_tip = face.landmarks[1]; // [x px, y px, z px]
 //!     println!("nose at {nose_tip:?}, presence {:.2}", face.presence);
+//!     if let Some(scores) = face.blendshapes {
+//!         println!("{} {:.2}", BLENDSHAPE_NAMES[25], scores[25]); // jawOpen
+//!     }
 //! }
 //! # Ok(())
 //! # }
 //! ```
 
+mod blendshapes;
 mod detection;
+mod detector;
+mod geometry;
+pub mod landmark_models;
 mod landmarks;
 mod models;
 mod pipeline;
 mod rect;
+mod smoothing;
 mod warp;
 
 use std::path::PathBuf;
 
+pub use blendshapes::{BLENDSHAPE_NAMES, NUM_BLENDSHAPES};
+pub use geometry::Matrix4;
 pub use landmarks::NUM_LANDMARKS;
-pub use pipeline::FaceMesh;
+pub use pipeline::{FaceMesh, ModelLoad, StageTimes};
 
 /// An RGB image: `width * height` pixels of 3 bytes (R, G, B), rows packed without padding.
 #[derive(Debug, Clone, Copy)]
@@ -45,23 +61,72 @@ pub struct ImageView<'a> {
 /// How [`FaceMesh`] runs; the defaults are MediaPipe's.
 #[derive(Debug, Clone)]
 pub struct MeshConfig {
-    /// Folder with the ONNX models: `KAMEN_MODELS_DIR`, else the repository's models/.
+    /// Which MediaPipe pipeline runs (default: the Face Landmarker).
+    pub model: MeshModel,
+    /// Folder with the models: `KAMEN_MODELS_DIR`, else the repository's models/.
     pub models_dir: PathBuf,
-    /// Treat every image on its own (detect each time) instead of tracking a video.
+    /// Treat every image on its own (detect each time) instead of tracking a video
+    /// (MediaPipe's `static_image_mode`, or the Face Landmarker's IMAGE running mode).
     pub static_image_mode: bool,
-    /// Most faces to return (at least 1).
+    /// Most faces to return (at least 1): `max_num_faces` / `num_faces`.
     pub max_faces: usize,
-    /// Detector score a face needs (MediaPipe: 0.5).
+    /// Detector score a face needs (MediaPipe: 0.5): `min_detection_confidence` /
+    /// `min_face_detection_confidence`.
     pub min_detection_confidence: f32,
-    /// Face presence score the landmark model must give to keep a face (MediaPipe: 0.5);
+    /// FaceMesh: the face presence score the landmark model must give to keep a face (0.5);
     /// below it the face is dropped and the detector runs on the next frame.
+    /// Face Landmarker: the overlap (IoU, 0.5) above which a detection and a tracked face are
+    /// the same face (MediaPipe Tasks uses its `min_tracking_confidence` so).
     pub min_tracking_confidence: f32,
+    /// Face Landmarker: the face presence score to keep a face (`min_face_presence_confidence`,
+    /// 0.5); FaceMesh uses `min_tracking_confidence` for that.
+    pub min_presence_confidence: f32,
     /// ONNX Runtime threads per model run (1 suits a shared 2-core machine).
     pub intra_threads: usize,
     /// Let ONNX Runtime's worker threads spin while waiting (only with `intra_threads > 1`).
     pub intra_spinning: bool,
     /// What runs the models: `KAMEN_MESH_PROVIDER` (`openvino` or `cpu`), else OpenVINO.
     pub execution_provider: ExecutionProvider,
+}
+
+/// MediaPipe's two face pipelines.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum MeshModel {
+    /// MediaPipe Tasks' Face Landmarker: landmarks, 52 blendshapes, transformation matrix.
+    #[default]
+    Landmarker,
+    /// The legacy FaceMesh solution (`refine_landmarks=True`): landmarks only.
+    FaceMesh,
+}
+
+impl MeshModel {
+    /// The name in configs and on command lines: `landmarker` or `facemesh`.
+    pub fn name(self) -> &'static str {
+        match self {
+            MeshModel::Landmarker => "landmarker",
+            MeshModel::FaceMesh => "facemesh",
+        }
+    }
+}
+
+impl std::fmt::Display for MeshModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for MeshModel {
+    type Err = MeshError;
+
+    fn from_str(s: &str) -> Result<Self, MeshError> {
+        match s {
+            "landmarker" => Ok(MeshModel::Landmarker),
+            "facemesh" => Ok(MeshModel::FaceMesh),
+            other => Err(MeshError::Runtime(format!(
+                "unknown face model {other:?}: use landmarker or facemesh"
+            ))),
+        }
+    }
 }
 
 /// What runs the models.
@@ -91,11 +156,13 @@ impl ExecutionProvider {
 impl Default for MeshConfig {
     fn default() -> Self {
         MeshConfig {
+            model: MeshModel::default(),
             models_dir: models::default_models_dir(),
             static_image_mode: false,
             max_faces: 1,
             min_detection_confidence: 0.5,
             min_tracking_confidence: 0.5,
+            min_presence_confidence: 0.5,
             intra_threads: 1,
             intra_spinning: false,
             // An invalid value is reported by FaceMesh::new, which reads it again.
@@ -130,6 +197,15 @@ pub struct Face {
     /// Detector score when this frame's crop came from a fresh detection; `None` when the
     /// face was tracked from the previous frame's landmarks.
     pub detection_score: Option<f32>,
+    /// Face Landmarker: the 52 blendshape scores (0..1) in MediaPipe's order, named by
+    /// [`BLENDSHAPE_NAMES`] (`_neutral` first). `None` with FaceMesh.
+    pub blendshapes: Option<[f32; NUM_BLENDSHAPES]>,
+    /// Face Landmarker: the facial transformation matrix (MediaPipe's
+    /// `facial_transformation_matrixes`), mapping MediaPipe's canonical face model
+    /// (centimetres) into camera space (centimetres; x right, y up, the face at negative z;
+    /// `m[row][col]`, translation in the last column). `None` with FaceMesh and for a
+    /// degenerate face.
+    pub transformation_matrix: Option<Matrix4>,
 }
 
 /// What can go wrong; each message is one line saying what to do.

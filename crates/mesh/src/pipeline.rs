@@ -1,23 +1,78 @@
-//! The face mesh graph (`face_landmark_front_cpu.pbtxt`): detection when too few faces are
-//! tracked, a landmark crop per face, the next crops from the landmarks.
+//! The face graphs: FaceMesh's `face_landmark_front_cpu.pbtxt` and the Face Landmarker's
+//! `face_landmarker_graph.cc`. Both detect when too few faces are tracked, run a landmark model
+//! in a crop per face and take the next frame's crops from the landmarks; the Face Landmarker
+//! then smooths one tracked face's landmarks over time and adds the blendshapes and the facial
+//! transformation matrix.
 
-use ort::session::Session;
-use ort::value::TensorRef;
+use std::time::Instant;
 
-use crate::detection::{self, Detection};
-use crate::landmarks::{self, RawLandmarks};
+use crate::blendshapes::BlendshapeModel;
+use crate::detector::Detector;
+use crate::geometry::FaceGeometry;
+use crate::landmark_models::{FaceLandmarks, LandmarkModel};
 use crate::models::{self, SessionOptions};
 use crate::rect::{self, NormRect};
-use crate::warp::{self, Border, Rgb, RotatedRect};
-use crate::{ExecutionProvider, Face, FaceRect, ImageView, MeshConfig, MeshError};
+use crate::smoothing::LandmarkSmoother;
+use crate::warp::Rgb;
+use crate::{ExecutionProvider, Face, FaceRect, ImageView, MeshConfig, MeshError, MeshModel};
 
-/// MediaPipe's face mesh on RGB images; see the crate documentation.
+/// Where the time of the last [`FaceMesh`] call went, in milliseconds (zero for a stage that
+/// did not run).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// Face detection (only on frames without enough tracked faces).
+    pub detector_ms: f64,
+    /// Crops, the landmark model and the landmarks' post-processing (smoothing included).
+    pub landmarks_ms: f64,
+    /// The blendshape model (Face Landmarker).
+    pub blendshapes_ms: f64,
+    /// The facial transformation matrix (Face Landmarker).
+    pub geometry_ms: f64,
+}
+
+/// What loading one part of a [`FaceMesh`] took (reading and checking the file, creating its
+/// ONNX Runtime session: for OpenVINO, compiling the model).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelLoad {
+    /// The model file, or `onnxruntime` for loading the library and starting its environment.
+    pub name: &'static str,
+    pub ms: f64,
+}
+
+/// How the two graphs differ around the shared steps.
+#[derive(Debug, Clone, Copy)]
+struct GraphOptions {
+    /// Weighted NMS overlap of the detector.
+    suppression_iou: f32,
+    /// Whether the detector's rect is squared before growing it.
+    square_detection_rects: bool,
+    /// Association: tracked faces first (the Landmarker) or detections first (FaceMesh), and
+    /// the overlap that makes them the same face.
+    tracked_first: bool,
+    same_face_iou: f32,
+    /// Face presence needed to keep a face.
+    min_presence: f32,
+}
+
+/// The Face Landmarker's models after the landmarks.
+struct LandmarkerExtras {
+    blendshapes: BlendshapeModel,
+    geometry: FaceGeometry,
+    smoother: LandmarkSmoother,
+}
+
+/// MediaPipe's face landmarks on RGB images, with the pipeline [`MeshConfig::model`] names;
+/// see the crate documentation.
 pub struct FaceMesh {
     config: MeshConfig,
+    options: GraphOptions,
     detector: Detector,
-    landmarker: Landmarker,
+    landmarks: FaceLandmarks,
+    extras: Option<LandmarkerExtras>,
     /// Crops for the next frame from this frame's landmarks (video mode).
     tracked: Vec<NormRect>,
+    times: StageTimes,
+    loads: Vec<ModelLoad>,
 }
 
 impl FaceMesh {
@@ -32,68 +87,177 @@ impl FaceMesh {
             intra_threads: config.intra_threads,
             spinning: config.intra_spinning,
         };
-        let detector_bytes = models::read_model(&config.models_dir, &models::DETECTOR)?;
-        let landmarker_bytes = models::read_model(&config.models_dir, &models::LANDMARKER)?;
+        let dir = &config.models_dir;
+        let mut loads = Vec::new();
+        let t0 = Instant::now();
+        models::environment(config.execution_provider)?;
+        loads.push(ModelLoad {
+            name: "onnxruntime",
+            ms: ms_since(t0),
+        });
+        // The sessions are created side by side (OpenVINO compiles each model), the geometry
+        // read meanwhile.
+        let (options, detector, landmarks, extras) = match config.model {
+            MeshModel::FaceMesh => {
+                let [detector, attention] =
+                    models::sessions(dir, [&models::DETECTOR, &models::ATTENTION], options)?;
+                loads.extend([&detector, &attention].map(|s| s.load()));
+                (
+                    GraphOptions {
+                        suppression_iou: 0.3,
+                        square_detection_rects: true,
+                        tracked_first: false,
+                        same_face_iou: 0.5,
+                        min_presence: config.min_tracking_confidence,
+                    },
+                    detector.session,
+                    LandmarkModel::Attention(attention.session),
+                    None,
+                )
+            }
+            MeshModel::Landmarker => {
+                let files = [&models::DETECTOR, &models::LANDMARKS, &models::BLENDSHAPES];
+                let [detector, landmarks, blendshapes] = models::sessions(dir, files, options)?;
+                loads.extend([&detector, &landmarks, &blendshapes].map(|s| s.load()));
+                let t0 = Instant::now();
+                let geometry = FaceGeometry::load(dir, &models::GEOMETRY)?;
+                loads.push(ModelLoad {
+                    name: models::GEOMETRY.name,
+                    ms: ms_since(t0),
+                });
+                (
+                    GraphOptions {
+                        suppression_iou: 0.5,
+                        square_detection_rects: false,
+                        tracked_first: true,
+                        same_face_iou: config.min_tracking_confidence,
+                        min_presence: config.min_presence_confidence,
+                    },
+                    detector.session,
+                    LandmarkModel::Landmarker(landmarks.session),
+                    Some(LandmarkerExtras {
+                        blendshapes: BlendshapeModel::new(blendshapes.session),
+                        geometry,
+                        smoother: LandmarkSmoother::default(),
+                    }),
+                )
+            }
+        };
         Ok(FaceMesh {
             config: config.clone(),
-            detector: Detector::new(models::session(
-                &detector_bytes,
-                options,
-                models::DETECTOR.name,
-            )?),
-            landmarker: Landmarker::new(models::session(
-                &landmarker_bytes,
-                options,
-                models::LANDMARKER.name,
-            )?),
+            options,
+            detector: Detector::new(detector),
+            landmarks: FaceLandmarks::new(landmarks),
+            extras,
             tracked: Vec::new(),
+            times: StageTimes::default(),
+            loads,
         })
     }
 
+    /// The pipeline this instance runs.
+    pub fn model(&self) -> MeshModel {
+        self.config.model
+    }
+
     /// The faces in `image` (at most `max_faces`), tracking them across calls in video mode.
+    /// Without the frame's time the Face Landmarker cannot smooth landmarks over time: use
+    /// [`FaceMesh::process_at`] for MediaPipe's video-mode output.
     pub fn process(&mut self, image: ImageView<'_>) -> Result<Vec<Face>, MeshError> {
+        self.run(image, None)
+    }
+
+    /// [`FaceMesh::process`] for a video frame taken at `timestamp_us` (microseconds, rising
+    /// from frame to frame; MediaPipe's `detect_for_video` timestamp in µs). In video mode with
+    /// one face, the Face Landmarker smooths the landmarks over time with these timestamps, as
+    /// MediaPipe does; FaceMesh and image mode ignore them.
+    pub fn process_at(
+        &mut self,
+        image: ImageView<'_>,
+        timestamp_us: i64,
+    ) -> Result<Vec<Face>, MeshError> {
+        self.run(image, Some(timestamp_us))
+    }
+
+    fn run(
+        &mut self,
+        image: ImageView<'_>,
+        timestamp_us: Option<i64>,
+    ) -> Result<Vec<Face>, MeshError> {
         let src = validate(&image)?;
         let (w, h) = (image.width, image.height);
-        let tracked = if self.config.static_image_mode {
-            Vec::new()
-        } else {
+        self.times = StageTimes::default();
+        let video = !self.config.static_image_mode;
+        let tracked = if video {
             std::mem::take(&mut self.tracked)
+        } else {
+            Vec::new()
         };
+        let options = self.options;
         let mut rois: Vec<(NormRect, Option<f32>)> = if tracked.len() < self.config.max_faces {
-            let detections = self
-                .detector
-                .detect(&src, self.config.min_detection_confidence)?;
-            let fresh = detections
-                .iter()
-                .take(self.config.max_faces)
-                .map(|d| (rect::from_detection(d, w, h), Some(d.score)));
-            rect::associate(fresh.chain(tracked.into_iter().map(|r| (r, None))))
+            let t0 = Instant::now();
+            let detections = self.detector.detect(
+                &src,
+                self.config.min_detection_confidence,
+                options.suppression_iou,
+            )?;
+            self.times.detector_ms = ms_since(t0);
+            let fresh = detections.iter().take(self.config.max_faces).map(|d| {
+                let r = rect::from_detection(d, w, h, options.square_detection_rects);
+                (r, Some(d.score))
+            });
+            let tracked = tracked.into_iter().map(|r| (r, None));
+            if options.tracked_first {
+                rect::associate(tracked.chain(fresh), options.same_face_iou)
+            } else {
+                rect::associate(fresh.chain(tracked), options.same_face_iou)
+            }
         } else {
             tracked.into_iter().map(|r| (r, None)).collect()
         };
         // Fresh detections that overlap no tracked face add to them: never more than asked for.
         rois.truncate(self.config.max_faces);
-        let mut faces = Vec::with_capacity(rois.len());
+        let t0 = Instant::now();
+        let mut found = Vec::with_capacity(rois.len());
         for (roi, detection_score) in rois {
-            if let Some((face, next)) = self.face_at(&src, roi, detection_score)? {
-                if !self.config.static_image_mode {
-                    self.tracked.push(next);
-                }
-                faces.push(face);
+            let (presence, points) = self.landmarks.run(&src, &roi)?;
+            if presence < options.min_presence {
+                continue;
+            }
+            if video {
+                self.tracked.push(rect::from_landmarks(&points, w, h));
+            }
+            found.push((roi, presence, detection_score, points));
+        }
+        // The Face Landmarker smooths the landmarks of a single tracked face over time and
+        // starts over on a frame without it.
+        if let Some(extras) = &mut self.extras
+            && video
+            && self.config.max_faces == 1
+            && let Some(t) = timestamp_us
+        {
+            match found.first_mut() {
+                Some((_, _, _, points)) => extras.smoother.apply(points, w, h, t),
+                None => extras.smoother.reset(),
             }
         }
-        Ok(faces)
+        self.times.landmarks_ms = ms_since(t0);
+        found
+            .into_iter()
+            .map(|(roi, presence, score, points)| self.face(roi, presence, score, points, w, h))
+            .collect()
     }
 
     /// The face in a known crop `rect` (pixels), as if it had been tracked there: no
-    /// detection, and the tracking state is left alone. `None` when the landmark model's
-    /// presence score is below `min_tracking_confidence`.
+    /// detection, no smoothing, and the tracking state is left alone. `None` when the landmark
+    /// model's presence score is below the pipeline's presence threshold.
     pub fn process_rect(
         &mut self,
         image: ImageView<'_>,
         rect: &FaceRect,
     ) -> Result<Option<Face>, MeshError> {
         let src = validate(&image)?;
+        self.times = StageTimes::default();
         let (fw, fh) = (image.width as f32, image.height as f32);
         let roi = NormRect {
             x_center: rect.x_center / fw,
@@ -102,26 +266,42 @@ impl FaceMesh {
             height: rect.height / fh,
             rotation: rect.rotation,
         };
-        Ok(self.face_at(&src, roi, None)?.map(|(face, _)| face))
-    }
-
-    /// Landmarks in `roi` and the crop they give for the next frame, if a face is there.
-    fn face_at(
-        &mut self,
-        src: &Rgb<'_>,
-        roi: NormRect,
-        detection_score: Option<f32>,
-    ) -> Result<Option<(Face, NormRect)>, MeshError> {
-        let (presence, mut points) = self.landmarker.run(src, &roi)?;
-        if presence < self.config.min_tracking_confidence {
+        let t0 = Instant::now();
+        let (presence, points) = self.landmarks.run(&src, &roi)?;
+        self.times.landmarks_ms = ms_since(t0);
+        if presence < self.options.min_presence {
             return Ok(None);
         }
-        let next = rect::from_landmarks(&points, src.width as u32, src.height as u32);
-        let (fw, fh) = (src.width as f32, src.height as f32);
+        let face = self.face(roi, presence, None, points, image.width, image.height)?;
+        Ok(Some(face))
+    }
+
+    /// A face from its landmarks (normalized): the Landmarker's blendshapes and matrix, pixels.
+    fn face(
+        &mut self,
+        roi: NormRect,
+        presence: f32,
+        detection_score: Option<f32>,
+        mut points: Vec<[f32; 3]>,
+        width: u32,
+        height: u32,
+    ) -> Result<Face, MeshError> {
+        let (mut blendshapes, mut transformation_matrix) = (None, None);
+        if let Some(extras) = &mut self.extras {
+            let t0 = Instant::now();
+            blendshapes = Some(extras.blendshapes.run(&points, width, height)?);
+            let t1 = Instant::now();
+            transformation_matrix = extras
+                .geometry
+                .transformation_matrix(&points, width, height);
+            self.times.blendshapes_ms += (t1 - t0).as_secs_f64() * 1000.0;
+            self.times.geometry_ms += ms_since(t1);
+        }
+        let (fw, fh) = (width as f32, height as f32);
         for p in &mut points {
             *p = [p[0] * fw, p[1] * fh, p[2] * fw];
         }
-        let face = Face {
+        Ok(Face {
             landmarks: points,
             rect: FaceRect {
                 x_center: roi.x_center * fw,
@@ -132,14 +312,32 @@ impl FaceMesh {
             },
             presence,
             detection_score,
-        };
-        Ok(Some((face, next)))
+            blendshapes,
+            transformation_matrix,
+        })
     }
 
-    /// Forgets tracked faces: the next frame starts with detection.
+    /// Forgets tracked faces: the next frame starts with detection (and new smoothing).
     pub fn reset(&mut self) {
         self.tracked.clear();
+        if let Some(extras) = &mut self.extras {
+            extras.smoother.reset();
+        }
     }
+
+    /// Where the time of the last call went.
+    pub fn stage_times(&self) -> StageTimes {
+        self.times
+    }
+
+    /// What loading each part took, in load order.
+    pub fn model_loads(&self) -> &[ModelLoad] {
+        &self.loads
+    }
+}
+
+fn ms_since(t0: Instant) -> f64 {
+    t0.elapsed().as_secs_f64() * 1000.0
 }
 
 fn validate<'a>(image: &ImageView<'a>) -> Result<Rgb<'a>, MeshError> {
@@ -161,184 +359,9 @@ fn validate<'a>(image: &ImageView<'a>) -> Result<Rgb<'a>, MeshError> {
     })
 }
 
-/// `GetRoi` + `PadRoi` for the detector: the whole image, letterboxed to a square.
-fn letterbox(width: usize, height: usize) -> RotatedRect {
-    let (w, h) = (width as f32, height as f32);
-    let roi_aspect = h / w;
-    let (pw, ph) = if 1.0 > roi_aspect {
-        (w, w * 1.0)
-    } else {
-        (h / 1.0, h)
-    };
-    RotatedRect {
-        center_x: 0.5 * w,
-        center_y: 0.5 * h,
-        width: pw,
-        height: ph,
-        rotation: 0.0,
-    }
-}
-
-/// `GetRotatedSubRectToRectTransformMatrix`: tensor-normalized to image-normalized points.
-fn roi_matrix(roi: &RotatedRect, width: usize, height: usize) -> [f32; 16] {
-    let (a, b) = (roi.width, roi.height);
-    let (d, c) = roi.rotation.sin_cos();
-    let (e, f) = (roi.center_x, roi.center_y);
-    let (g, h) = (1.0 / width as f32, 1.0 / height as f32);
-    let mut m = [0f32; 16];
-    m[0] = a * c * g;
-    m[1] = -b * d * g;
-    m[3] = (-0.5 * a * c + 0.5 * b * d + e) * g;
-    m[4] = a * d * h;
-    m[5] = b * c * h;
-    m[7] = (-0.5 * b * c - 0.5 * a * d + f) * h;
-    m[10] = a * g;
-    m[15] = 1.0;
-    m
-}
-
-fn output<'s>(
-    outputs: &'s ort::session::SessionOutputs<'_>,
-    name: &str,
-) -> Result<&'s [f32], MeshError> {
-    let value = outputs
-        .get(name)
-        .ok_or_else(|| MeshError::Runtime(format!("model output {name} is missing")))?;
-    let (_, data) = value
-        .try_extract_tensor::<f32>()
-        .map_err(|e| MeshError::Runtime(format!("model output {name}: {e}")))?;
-    Ok(data)
-}
-
-fn run_error(model: &str) -> impl Fn(ort::Error) -> MeshError + '_ {
-    move |e| MeshError::Runtime(format!("{model}: {e}"))
-}
-
-struct Detector {
-    session: Session,
-    anchors: Vec<[f32; 2]>,
-    pixels: Vec<u8>,
-    tensor: Vec<f32>,
-    values: [f32; 256],
-}
-
-impl Detector {
-    fn new(session: Session) -> Self {
-        let n = detection::INPUT_SIZE * detection::INPUT_SIZE * 3;
-        Detector {
-            session,
-            anchors: detection::anchors(),
-            pixels: vec![0; n],
-            tensor: vec![0.0; n],
-            values: warp::value_table(-1.0, 1.0),
-        }
-    }
-
-    /// Faces in the image, best first, boxes and keypoints normalized to the image.
-    fn detect(&mut self, src: &Rgb<'_>, min_score: f32) -> Result<Vec<Detection>, MeshError> {
-        let size = detection::INPUT_SIZE;
-        let roi = letterbox(src.width, src.height);
-        warp::crop(src, &roi, size, size, Border::Zero, &mut self.pixels);
-        for (t, &p) in self.tensor.iter_mut().zip(&self.pixels) {
-            *t = self.values[p as usize];
-        }
-        let name = models::DETECTOR.name;
-        let input = TensorRef::from_array_view(([1usize, size, size, 3], &self.tensor[..]))
-            .map_err(run_error(name))?;
-        let outputs = self
-            .session
-            .run(ort::inputs!["input" => input])
-            .map_err(run_error(name))?;
-        let raw = detection::decode(
-            output(&outputs, "regressors")?,
-            output(&outputs, "classificators")?,
-            &self.anchors,
-            min_score,
-        );
-        let matrix = roi_matrix(&roi, src.width, src.height);
-        Ok(detection::weighted_nms(raw)
-            .iter()
-            .map(|d| detection::project(d, &matrix))
-            .collect())
-    }
-}
-
-struct Landmarker {
-    session: Session,
-    pixels: Vec<u8>,
-    tensor: Vec<f32>,
-    values: [f32; 256],
-}
-
-impl Landmarker {
-    fn new(session: Session) -> Self {
-        let n = landmarks::INPUT_SIZE * landmarks::INPUT_SIZE * 3;
-        Landmarker {
-            session,
-            pixels: vec![0; n],
-            tensor: vec![0.0; n],
-            values: warp::value_table(0.0, 1.0),
-        }
-    }
-
-    /// Face presence and the 478 landmarks normalized to the image, for the crop `rect`.
-    fn run(&mut self, src: &Rgb<'_>, rect: &NormRect) -> Result<(f32, Vec<[f32; 3]>), MeshError> {
-        let size = landmarks::INPUT_SIZE;
-        let (w, h) = (src.width as f32, src.height as f32);
-        let roi = RotatedRect {
-            center_x: rect.x_center * w,
-            center_y: rect.y_center * h,
-            width: rect.width * w,
-            height: rect.height * h,
-            rotation: rect.rotation,
-        };
-        warp::crop(src, &roi, size, size, Border::Replicate, &mut self.pixels);
-        for (t, &p) in self.tensor.iter_mut().zip(&self.pixels) {
-            *t = self.values[p as usize];
-        }
-        let name = models::LANDMARKER.name;
-        let input = TensorRef::from_array_view(([1usize, size, size, 3], &self.tensor[..]))
-            .map_err(run_error(name))?;
-        let outputs = self
-            .session
-            .run(ort::inputs!["input_1" => input])
-            .map_err(run_error(name))?;
-        let flag = output(&outputs, "conv_faceflag")?[0];
-        let presence = 1.0 / (1.0 + (-flag).exp());
-        let raw = RawLandmarks {
-            mesh: output(&outputs, "output_mesh_identity")?,
-            lips: output(&outputs, "output_lips")?,
-            left_eye: output(&outputs, "output_left_eye")?,
-            right_eye: output(&outputs, "output_right_eye")?,
-            left_iris: output(&outputs, "output_left_iris")?,
-            right_iris: output(&outputs, "output_right_iris")?,
-        };
-        let mut points = landmarks::refine(&raw);
-        landmarks::project(&mut points, rect);
-        Ok((presence, points))
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn letterbox_pads_the_short_side() {
-        let wide = letterbox(360, 288);
-        assert_eq!((wide.width, wide.height), (360.0, 360.0));
-        let tall = letterbox(100, 200);
-        assert_eq!((tall.width, tall.height), (200.0, 200.0));
-        assert_eq!((tall.center_x, tall.center_y), (50.0, 100.0));
-    }
-
-    #[test]
-    fn roi_matrix_maps_tensor_corners_to_the_padded_image() {
-        let m = roi_matrix(&letterbox(360, 288), 360, 288);
-        let p = |x: f32, y: f32| [x * m[0] + y * m[1] + m[3], x * m[4] + y * m[5] + m[7]];
-        assert_eq!(p(0.0, 0.0), [0.0, -0.125]);
-        assert_eq!(p(1.0, 1.0), [1.0, 1.125]);
-    }
 
     #[test]
     fn images_must_be_packed_rgb() {
@@ -367,5 +390,15 @@ mod tests {
             })
             .is_err()
         );
+    }
+
+    #[test]
+    fn model_names_round_trip_and_unknown_ones_say_what_to_use() {
+        for model in [MeshModel::Landmarker, MeshModel::FaceMesh] {
+            assert_eq!(model.name().parse::<MeshModel>().unwrap(), model);
+        }
+        assert_eq!(MeshModel::default(), MeshModel::Landmarker);
+        let err = "mesh".parse::<MeshModel>().unwrap_err().to_string();
+        assert!(err.contains("landmarker or facemesh"), "{err}");
     }
 }

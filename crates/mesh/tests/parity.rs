@@ -1,4 +1,5 @@
-//! kamen-mesh against MediaPipe itself, on real faces.
+//! kamen-mesh's FaceMesh pipeline ([`MeshModel::FaceMesh`]) against MediaPipe itself, on real
+//! faces.
 //!
 //! The reference (`.deps/reference/face_mesh.json`) comes from bench/mediapipe_reference.py,
 //! which runs mediapipe 0.10.21's `FaceMesh(refine_landmarks=True)` on the same decoded
@@ -14,13 +15,14 @@
 //! reference measures MediaPipe's own sensitivity to such changes (one pixel of each frame one
 //! level brighter) and the test prints it beside kamen's figures.
 
-use std::path::PathBuf;
+mod common;
+
 use std::sync::OnceLock;
 
-use kamen_mesh::{Face, FaceMesh, FaceRect, ImageView, MeshConfig, NUM_LANDMARKS};
-use kamen_testdata::{Rgb, decode_video, grid_clips, media_dir, photo_path, workspace_root};
+use common::{check_pixels, landmark_errors, view};
+use kamen_mesh::{Face, FaceMesh, FaceRect, MeshConfig, MeshModel, NUM_LANDMARKS};
+use kamen_testdata::{Rgb, decode_video, grid_clips, photo_path};
 use serde::Deserialize;
-use sha2::{Digest, Sha256};
 
 const MEAN_FLOOR_PX: f64 = 0.1;
 const MAX_FLOOR_PX: f64 = 1.0;
@@ -56,33 +58,12 @@ struct Entry {
 
 fn reference() -> &'static Reference {
     static REF: OnceLock<Reference> = OnceLock::new();
-    REF.get_or_init(|| {
-        let dir = std::env::var_os("KAMEN_DEPS")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| workspace_root().join(".deps"))
-            .join("reference");
-        let path = dir.join("face_mesh.json");
-        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
-            panic!(
-                "{}: {e}. Make the MediaPipe reference first: scripts/setup.sh --test && \
-                 source scripts/env.sh && $KAMEN_MEDIAPIPE_PYTHON bench/mediapipe_reference.py \
-                 (scripts/test.sh does both)",
-                path.display()
-            )
-        });
-        serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-    })
-}
-
-fn sha256_hex(data: &[u8]) -> String {
-    Sha256::digest(data)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
+    REF.get_or_init(|| common::reference("face_mesh.json"))
 }
 
 fn mesh(static_image_mode: bool) -> FaceMesh {
     FaceMesh::new(&MeshConfig {
+        model: MeshModel::FaceMesh,
         static_image_mode,
         ..MeshConfig::default()
     })
@@ -102,28 +83,19 @@ struct Stats {
 
 impl Stats {
     fn check_pixels(entry: &Entry, image: &Rgb) {
-        assert_eq!(
-            sha256_hex(&image.data),
-            entry.rgb_sha256,
-            "{}: decoded pixels differ from the reference's (ffmpeg changed? rerun bench/mediapipe_reference.py --force)",
-            entry.name
-        );
-        assert_eq!(
-            (image.width, image.height),
-            (entry.width, entry.height),
-            "{}",
-            entry.name
+        check_pixels(
+            &entry.name,
+            &entry.rgb_sha256,
+            entry.width,
+            entry.height,
+            image,
         );
     }
 
     fn compare(&mut self, entry: &Entry, image: &Rgb, mesh: &mut FaceMesh) -> Vec<Face> {
         Self::check_pixels(entry, image);
         let faces = mesh
-            .process(ImageView {
-                width: image.width,
-                height: image.height,
-                data: &image.data,
-            })
+            .process(view(image))
             .unwrap_or_else(|e| panic!("{}: {e}", entry.name));
         self.compare_faces(entry, &faces);
         faces
@@ -144,12 +116,7 @@ impl Stats {
         for (face, want) in faces.iter().zip(&entry.faces) {
             assert_eq!(face.landmarks.len(), NUM_LANDMARKS);
             assert_eq!(want.len(), NUM_LANDMARKS);
-            let errors: Vec<f64> = face
-                .landmarks
-                .iter()
-                .zip(want)
-                .map(|(g, w)| ((g[0] as f64 - w[0]).powi(2) + (g[1] as f64 - w[1]).powi(2)).sqrt())
-                .collect();
+            let errors = landmark_errors(&face.landmarks, want);
             let depth = face
                 .landmarks
                 .iter()
@@ -270,14 +237,7 @@ fn grid_videos_in_lockstep_with_mediapipe_crops_match_on_every_frame() {
                 rotation: roi[4] as f32,
             };
             let face = mesh
-                .process_rect(
-                    ImageView {
-                        width: frame.width,
-                        height: frame.height,
-                        data: &frame.data,
-                    },
-                    &rect,
-                )
+                .process_rect(view(frame), &rect)
                 .unwrap_or_else(|e| panic!("{}: {e}", entry.name));
             stats.compare_faces(entry, face.as_slice());
         }
@@ -294,11 +254,7 @@ fn grid_videos_in_video_mode_track_like_mediapipe() {
         for (frame, entry) in frames.iter().zip(want) {
             Stats::check_pixels(entry, frame);
             let faces = mesh
-                .process(ImageView {
-                    width: frame.width,
-                    height: frame.height,
-                    data: &frame.data,
-                })
+                .process(view(frame))
                 .unwrap_or_else(|e| panic!("{}: {e}", entry.name));
             // The detector runs on exactly the frames where MediaPipe's does.
             let detected = faces.first().is_some_and(|f| f.detection_score.is_some());
@@ -319,65 +275,18 @@ fn grid_videos_in_video_mode_track_like_mediapipe() {
     stats.finish("grid_video_free_running");
 }
 
-/// The generated scene of bench/mediapipe_reference.py, byte for byte.
-fn generated_scene(width: usize, height: usize) -> Rgb {
-    let mut data = Vec::with_capacity(width * height * 3);
-    for y in 0..height {
-        for x in 0..width {
-            let (r, g, b) = (
-                (x * 255) / (width - 1),
-                (y * 255) / (height - 1),
-                ((x / 20 + y / 20) % 2) * 160 + (x * 7 + y * 13) % 64,
-            );
-            let (dx, dy) = (
-                x as i64 - (width / 3) as i64,
-                y as i64 - (height / 2) as i64,
-            );
-            let disc = dx * dx + dy * dy < ((height / 5) as i64).pow(2);
-            data.extend(if disc {
-                [230, 200, 40]
-            } else {
-                [r as u8, g as u8, b as u8]
-            });
-        }
-    }
-    Rgb {
-        width: width as u32,
-        height: height as u32,
-        data,
-    }
-}
-
-fn region(image: &Rgb, [x, y, w, h]: [usize; 4]) -> Rgb {
-    let stride = image.width as usize * 3;
-    let data = (y..y + h)
-        .flat_map(|row| image.data[row * stride + x * 3..row * stride + (x + w) * 3].to_vec())
-        .collect();
-    Rgb {
-        width: w as u32,
-        height: h as u32,
-        data,
-    }
-}
-
 #[test]
 fn images_without_a_face_yield_no_face() {
     let mut mesh = mesh(true);
     let mut stats = Stats::default();
     for entry in &reference().no_face {
-        let source = entry
-            .source
-            .as_deref()
-            .expect("no-face entries name their source");
-        let image = match (source, entry.r#box) {
-            ("generated", _) => generated_scene(entry.width as usize, entry.height as usize),
-            (name, Some(b)) if name.ends_with(".mpg") => region(
-                &decode_video(&media_dir().join("video/grid").join(name))[0],
-                b,
-            ),
-            (name, Some(b)) => region(&decode_video(&photo_path(name))[0], b),
-            (name, None) => panic!("{}: no box for {name}", entry.name),
-        };
+        let image = common::no_face_image(
+            &entry.name,
+            entry.source.as_deref(),
+            entry.r#box,
+            entry.width,
+            entry.height,
+        );
         assert!(
             entry.faces.is_empty(),
             "MediaPipe finds a face in {}: pick another region",

@@ -9,7 +9,11 @@
 //! below follows OpenCV 4.10's code (the version inside mediapipe 0.10.21) in the same order
 //! and precision, so the model sees exactly the pixels MediaPipe gives it.
 
+mod sampling;
+
 use std::sync::OnceLock;
+
+use sampling::{blend, blend_row, fixed_positions};
 
 const INTER_BITS: u32 = 5;
 const INTER_TAB_SIZE: i32 = 1 << INTER_BITS;
@@ -187,13 +191,6 @@ fn clip(v: i32, len: i32) -> i32 {
     }
 }
 
-/// `(v + 0.5) >> 15` saturated to a byte: OpenCV's `FixedPtCast<int, uchar, 15>`.
-#[inline(always)]
-fn blend(p: [i32; 4], w: &[i32; 4]) -> u8 {
-    let v = p[0] * w[0] + p[1] * w[1] + p[2] * w[2] + p[3] * w[3];
-    ((v + (COEF_SCALE >> 1)) >> COEF_BITS).clamp(0, 255) as u8
-}
-
 /// One output pixel whose 2x2 source block leaves the image (OpenCV's border branch).
 #[cold]
 fn sample_border(src: &Rgb<'_>, sx: i32, sy: i32, w: &[i32; 4], border: Border, out: &mut [u8]) {
@@ -236,78 +233,6 @@ fn sample_border(src: &Rgb<'_>, sx: i32, sy: i32, w: &[i32; 4], border: Border, 
     }
 }
 
-/// C++ `std::max(INT_MIN, std::min(INT_MAX, v))` then `saturate_cast<int>` (round half to
-/// even, the SSE conversion OpenCV uses). NaN becomes `INT_MAX` on both sides.
-#[inline(always)]
-fn to_fixed(v: f64) -> i32 {
-    let clamped = v.min(i32::MAX as f64).max(i32::MIN as f64);
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{_mm_cvtsd_si32, _mm_set_sd};
-        // cvtsd2si rounds half to even in the default rounding mode.
-        // SAFETY: SSE2 is part of the x86_64 baseline, so these instructions always exist.
-        unsafe { _mm_cvtsd_si32(_mm_set_sd(clamped)) }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        clamped.round_ties_even() as i32
-    }
-}
-
-/// Fixed-point source positions (x, y in 1/32 pixel) of consecutive output pixels from
-/// the row start `(X0, Y0, W0)`: `(X0 + M0 x) * 32 / (W0 + M6 x)`, OpenCV's formula.
-#[inline]
-fn fixed_positions(m: &[f64; 9], [x0, y0, w0]: [f64; 3], out: &mut [[i32; 2]]) {
-    let position = |x1: usize| {
-        let xo = x1 as f64;
-        let w = w0 + m[6] * xo;
-        let w = if w != 0.0 {
-            INTER_TAB_SIZE as f64 / w
-        } else {
-            0.0
-        };
-        [
-            to_fixed((x0 + m[0] * xo) * w),
-            to_fixed((y0 + m[3] * xo) * w),
-        ]
-    };
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::*;
-        let pairs = out.len() / 2;
-        // SAFETY: SSE2 is part of the x86_64 baseline; the same IEEE operations per lane as
-        // `position` (OpenCV's own SSE path computes two pixels at a time like this).
-        unsafe {
-            let (m0, m3, m6) = (_mm_set1_pd(m[0]), _mm_set1_pd(m[3]), _mm_set1_pd(m[6]));
-            let (vx0, vy0, vw0) = (_mm_set1_pd(x0), _mm_set1_pd(y0), _mm_set1_pd(w0));
-            let (tab, zero) = (_mm_set1_pd(INTER_TAB_SIZE as f64), _mm_setzero_pd());
-            let (lo, hi) = (_mm_set1_pd(i32::MIN as f64), _mm_set1_pd(i32::MAX as f64));
-            for k in 0..pairs {
-                let xo = _mm_set_pd((2 * k + 1) as f64, (2 * k) as f64);
-                let w = _mm_add_pd(vw0, _mm_mul_pd(m6, xo));
-                let w = _mm_andnot_pd(_mm_cmpeq_pd(w, zero), _mm_div_pd(tab, w));
-                let fx = _mm_mul_pd(_mm_add_pd(vx0, _mm_mul_pd(m0, xo)), w);
-                let fy = _mm_mul_pd(_mm_add_pd(vy0, _mm_mul_pd(m3, xo)), w);
-                // min(v, MAX) keeps MAX for NaN like std::min(INT_MAX, v).
-                let ix = _mm_cvtpd_epi32(_mm_max_pd(_mm_min_pd(fx, hi), lo));
-                let iy = _mm_cvtpd_epi32(_mm_max_pd(_mm_min_pd(fy, hi), lo));
-                let mut lanes = [0i32; 8];
-                _mm_storeu_si128(lanes.as_mut_ptr().cast(), ix);
-                _mm_storeu_si128(lanes[4..].as_mut_ptr().cast(), iy);
-                out[2 * k] = [lanes[0], lanes[4]];
-                out[2 * k + 1] = [lanes[1], lanes[5]];
-            }
-        }
-        for (x1, pos) in out.iter_mut().enumerate().skip(2 * pairs) {
-            *pos = position(x1);
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    for (x1, pos) in out.iter_mut().enumerate() {
-        *pos = position(x1);
-    }
-}
-
 /// The `out_w` x `out_h` RGB crop of `roi`, its bottom-left corner at the output's
 /// bottom-left (MediaPipe's corner order), into `dst` (packed RGB).
 pub(crate) fn crop(
@@ -325,7 +250,6 @@ pub(crate) fn crop(
     let m = invert3(&perspective_transform(&box_points(roi), &corners));
     let table = bilinear_table();
     let (width, height) = (src.width as i32, src.height as i32);
-    let stride = src.width * 3;
     // WarpPerspectiveInvoker: blocks of up to 16 rows and 1024 pixels, one stripe; each row
     // of a block starts from its own (X0, Y0, W0) and adds the column offsets.
     let bh0 = 16.min(out_h);
@@ -345,23 +269,14 @@ pub(crate) fn crop(
                 // buffers), then the sampling, so the two loops pipeline well.
                 fixed_positions(&m, [x0, y0, w0], &mut positions[..bw]);
                 let row = &mut dst[((y + y1) * out_w + x) * 3..((y + y1) * out_w + x + bw) * 3];
-                for (out, &[fx, fy]) in row.chunks_exact_mut(3).zip(&positions[..bw]) {
-                    let sx = (fx >> INTER_BITS).clamp(i16::MIN as i32, i16::MAX as i32);
-                    let sy = (fy >> INTER_BITS).clamp(i16::MIN as i32, i16::MAX as i32);
-                    let mask = INTER_TAB_SIZE - 1;
-                    let wt = &table[((fy & mask) * INTER_TAB_SIZE + (fx & mask)) as usize];
-                    if sx >= 0 && sx + 1 < width && sy >= 0 && sy + 1 < height {
-                        let i0 = sy as usize * stride + sx as usize * 3;
-                        let top = &src.data[i0..i0 + 6];
-                        let bottom = &src.data[i0 + stride..i0 + stride + 6];
-                        for c in 0..3 {
-                            let p = [top[c], top[c + 3], bottom[c], bottom[c + 3]].map(i32::from);
-                            out[c] = blend(p, wt);
-                        }
-                    } else {
-                        sample_border(src, sx, sy, wt, border, out);
-                    }
-                }
+                blend_row(
+                    src.data,
+                    (width, height),
+                    &positions[..bw],
+                    table,
+                    row,
+                    |sx, sy, wt, out| sample_border(src, sx, sy, wt, border, out),
+                );
             }
         }
     }

@@ -1,0 +1,133 @@
+//! The two landmark models on a face crop: FaceMesh's attention model (192x192, refined into
+//! 478 points) and the Face Landmarker's model (256x256, 478 points). Each crops the rotated
+//! rectangle as MediaPipe's `ImageToTensorCalculator` does (replicated border, values 0..1),
+//! runs the model and gives the face presence (sigmoid of the face flag) and the landmarks
+//! normalized to the image.
+
+use ort::session::Session;
+use ort::value::TensorRef;
+
+use crate::MeshError;
+use crate::landmarks::{self, RawLandmarks};
+use crate::models::{self, output, run_error};
+use crate::rect::NormRect;
+use crate::warp::{self, Border, Rgb, RotatedRect};
+
+/// Which landmark model runs, with its session.
+pub(crate) enum LandmarkModel {
+    /// FaceMesh's `face_landmark_with_attention`.
+    Attention(Session),
+    /// The Face Landmarker's `face_landmarks_detector`.
+    Landmarker(Session),
+}
+
+/// A landmark model with its crop buffers.
+pub(crate) struct FaceLandmarks {
+    model: LandmarkModel,
+    size: usize,
+    pixels: Vec<u8>,
+    tensor: Vec<f32>,
+    values: [f32; 256],
+}
+
+impl FaceLandmarks {
+    pub(crate) fn new(model: LandmarkModel) -> Self {
+        let size = match model {
+            LandmarkModel::Attention(_) => landmarks::ATTENTION_INPUT_SIZE,
+            LandmarkModel::Landmarker(_) => landmarks::LANDMARKER_INPUT_SIZE,
+        };
+        FaceLandmarks {
+            model,
+            size,
+            pixels: vec![0; size * size * 3],
+            tensor: vec![0.0; size * size * 3],
+            values: warp::value_table(0.0, 1.0),
+        }
+    }
+
+    /// Face presence and the 478 landmarks normalized to the image, for the crop `rect`.
+    pub(crate) fn run(
+        &mut self,
+        src: &Rgb<'_>,
+        rect: &NormRect,
+    ) -> Result<(f32, Vec<[f32; 3]>), MeshError> {
+        let size = self.size;
+        let (w, h) = (src.width as f32, src.height as f32);
+        let roi = RotatedRect {
+            center_x: rect.x_center * w,
+            center_y: rect.y_center * h,
+            width: rect.width * w,
+            height: rect.height * h,
+            rotation: rect.rotation,
+        };
+        let t0 = std::time::Instant::now();
+        warp::crop(src, &roi, size, size, Border::Replicate, &mut self.pixels);
+        let t1 = std::time::Instant::now();
+        for (t, &p) in self.tensor.iter_mut().zip(&self.pixels) {
+            *t = self.values[p as usize];
+        }
+        let t2 = std::time::Instant::now();
+        unsafe {
+            DBG[0] += (t1 - t0).as_secs_f64();
+            DBG[1] += (t2 - t1).as_secs_f64();
+        }
+        let shape = [1usize, size, size, 3];
+        let (flag, mut points) = match &mut self.model {
+            LandmarkModel::Attention(session) => {
+                let name = models::ATTENTION.name;
+                let input = TensorRef::from_array_view((shape, &self.tensor[..]))
+                    .map_err(run_error(name))?;
+                let outputs = session
+                    .run(ort::inputs!["input_1" => input])
+                    .map_err(run_error(name))?;
+                let raw = RawLandmarks {
+                    mesh: output(&outputs, "output_mesh_identity")?,
+                    lips: output(&outputs, "output_lips")?,
+                    left_eye: output(&outputs, "output_left_eye")?,
+                    right_eye: output(&outputs, "output_right_eye")?,
+                    left_iris: output(&outputs, "output_left_iris")?,
+                    right_iris: output(&outputs, "output_right_iris")?,
+                };
+                (
+                    output(&outputs, "conv_faceflag")?[0],
+                    landmarks::refine(&raw),
+                )
+            }
+            LandmarkModel::Landmarker(session) => {
+                let name = models::LANDMARKS.name;
+                let input = TensorRef::from_array_view((shape, &self.tensor[..]))
+                    .map_err(run_error(name))?;
+                let outputs = session
+                    .run(ort::inputs!["image" => input])
+                    .map_err(run_error(name))?;
+                let raw = output(&outputs, "landmarks")?;
+                if raw.len() < landmarks::NUM_LANDMARKS * 3 {
+                    return Err(MeshError::Runtime(format!(
+                        "{name}: {} landmark values, expected {}",
+                        raw.len(),
+                        landmarks::NUM_LANDMARKS * 3
+                    )));
+                }
+                (output(&outputs, "presence")?[0], landmarks::decode(raw))
+            }
+        };
+        let t3 = std::time::Instant::now();
+        unsafe {
+            DBG[2] += (t3 - t2).as_secs_f64();
+            DBG[3] += 1.0;
+        }
+        let presence = 1.0 / (1.0 + (-flag).exp());
+        match self.model {
+            LandmarkModel::Attention(_) => landmarks::project(&mut points, rect),
+            LandmarkModel::Landmarker(_) => {
+                landmarks::project_with_matrix(&mut points, rect, src.width, src.height)
+            }
+        }
+        Ok((presence, points))
+    }
+}
+
+pub static mut DBG: [f64; 4] = [0.0; 4];
+pub fn dbg() -> [f64; 4] {
+    unsafe { DBG }
+}
