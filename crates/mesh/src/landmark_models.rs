@@ -60,16 +60,9 @@ impl FaceLandmarks {
             height: rect.height * h,
             rotation: rect.rotation,
         };
-        let t0 = std::time::Instant::now();
         warp::crop(src, &roi, size, size, Border::Replicate, &mut self.pixels);
-        let t1 = std::time::Instant::now();
         for (t, &p) in self.tensor.iter_mut().zip(&self.pixels) {
             *t = self.values[p as usize];
-        }
-        let t2 = std::time::Instant::now();
-        unsafe {
-            DBG[0] += (t1 - t0).as_secs_f64();
-            DBG[1] += (t2 - t1).as_secs_f64();
         }
         let shape = [1usize, size, size, 3];
         let (flag, mut points) = match &mut self.model {
@@ -111,11 +104,6 @@ impl FaceLandmarks {
                 (output(&outputs, "presence")?[0], landmarks::decode(raw))
             }
         };
-        let t3 = std::time::Instant::now();
-        unsafe {
-            DBG[2] += (t3 - t2).as_secs_f64();
-            DBG[3] += 1.0;
-        }
         let presence = 1.0 / (1.0 + (-flag).exp());
         match self.model {
             LandmarkModel::Attention(_) => landmarks::project(&mut points, rect),
@@ -125,9 +113,4 @@ impl FaceLandmarks {
         }
         Ok((presence, points))
     }
-}
-
-pub static mut DBG: [f64; 4] = [0.0; 4];
-pub fn dbg() -> [f64; 4] {
-    unsafe { DBG }
 }

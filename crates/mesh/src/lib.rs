@@ -35,7 +35,7 @@ mod blendshapes;
 mod detection;
 mod detector;
 mod geometry;
-pub mod landmark_models;
+mod landmark_models;
 mod landmarks;
 mod models;
 mod pipeline;

@@ -45,7 +45,7 @@ pub(crate) const LANDMARKS: ModelFile = ModelFile {
 /// The Face Landmarker's blendshape model.
 pub(crate) const BLENDSHAPES: ModelFile = ModelFile {
     name: "face_blendshapes.onnx",
-    sha256: "bb67b4c3ca7ca7a1f9e8e11014bdf8467c68d7f9a3096cd6033d52415c14765b",
+    sha256: "076bc8411dd80cacf504ea5edb163c1f732e5f8c9e1abb60cdc36405697db5b2",
     openvino: false,
 };
 /// The face geometry pipeline's canonical face and Procrustes weights.
