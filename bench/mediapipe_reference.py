@@ -63,30 +63,28 @@ NO_FACE_REGIONS = [
 GENERATED_SIZE = (320, 240)
 
 
-def frame_rate(path):
-    """The video's frame rate (ffprobe's r_frame_rate, e.g. 25/1), 0 for a photo."""
-    rate = subprocess.run(
-        ["ffprobe", "-v", "error", "-select_streams", "v:0", "-show_entries", "stream=r_frame_rate", "-of", "csv=p=0", path],
-        check=True,
-        capture_output=True,
-        text=True,
-        stdin=subprocess.DEVNULL,
-    ).stdout.strip()
-    num, den = (int(v) for v in rate.split("/"))
-    return num / den if den else 0.0
-
-
-def decode(path):
-    """All frames of a video (or the one of a photo) as uint8 arrays of shape (H, W, 3)."""
+def video_stream(path, entries):
+    """ffprobe's values of the first video stream (`entries`, comma-separated), as strings."""
     # stdin closed, as Rust's Command::output() leaves it: ffmpeg would read commands from it.
-    probe = subprocess.run(
-        ["ffprobe", "-v", "error", "-select_streams", "v:0", "-show_entries", "stream=width,height", "-of", "csv=p=0", path],
+    out = subprocess.run(
+        ["ffprobe", "-v", "error", "-select_streams", "v:0", "-show_entries", f"stream={entries}", "-of", "csv=p=0", path],
         check=True,
         capture_output=True,
         text=True,
         stdin=subprocess.DEVNULL,
     ).stdout
-    width, height = (int(v) for v in probe.strip().split(","))
+    return out.strip().split(",")
+
+
+def frame_rate(path):
+    """The video's frame rate (ffprobe's r_frame_rate, e.g. 25/1), 0 for a photo."""
+    num, den = (int(v) for v in video_stream(path, "r_frame_rate")[0].split("/"))
+    return num / den if den else 0.0
+
+
+def decode(path):
+    """All frames of a video (or the one of a photo) as uint8 arrays of shape (H, W, 3)."""
+    width, height = (int(v) for v in video_stream(path, "width,height"))
     raw = subprocess.run(
         ["ffmpeg", "-v", "error", "-i", path, "-an", "-f", "rawvideo", "-pix_fmt", "rgb24", "-"],
         check=True,

@@ -25,7 +25,7 @@ stage setup scripts/setup.sh --test
 stage "cargo fmt" cargo fmt --all -- --check
 stage "cargo clippy" cargo clippy --workspace --all-targets --release -- -D warnings
 stage "cargo clippy (wasm)" cargo clippy -p kamen-animator --target wasm32-unknown-unknown --release -- -D warnings
-# Landmarks of MediaPipe itself for kamen-mesh's parity tests (rewritten only when stale).
+# MediaPipe itself (FaceLandmarker and FaceMesh) for kamen-mesh's parity tests (rewritten only when stale).
 stage "mediapipe reference" "$KAMEN_MEDIAPIPE_PYTHON" bench/mediapipe_reference.py
 stage "cargo test" cargo test --workspace --release
 # kamen-animator: the wasm page (prints its gzipped size), then its browser tests in headless

@@ -11,7 +11,7 @@ use crate::MeshError;
 use crate::landmarks::{self, RawLandmarks};
 use crate::models::{self, output, run_error};
 use crate::rect::NormRect;
-use crate::warp::{self, Border, Rgb, RotatedRect};
+use crate::warp::{self, Border, Rgb};
 
 /// Which landmark model runs, with its session.
 pub(crate) enum LandmarkModel {
@@ -52,14 +52,7 @@ impl FaceLandmarks {
         rect: &NormRect,
     ) -> Result<(f32, Vec<[f32; 3]>), MeshError> {
         let size = self.size;
-        let (w, h) = (src.width as f32, src.height as f32);
-        let roi = RotatedRect {
-            center_x: rect.x_center * w,
-            center_y: rect.y_center * h,
-            width: rect.width * w,
-            height: rect.height * h,
-            rotation: rect.rotation,
-        };
+        let roi = rect.in_pixels(src.width, src.height);
         warp::crop(src, &roi, size, size, Border::Replicate, &mut self.pixels);
         for (t, &p) in self.tensor.iter_mut().zip(&self.pixels) {
             *t = self.values[p as usize];

@@ -4,7 +4,6 @@
 //! `tensors_to_face_landmarks_with_attention.pbtxt`), then `LandmarkProjectionCalculator`.
 
 use crate::rect::{NormRect, sub_rect_to_image_matrix};
-use crate::warp::RotatedRect;
 
 /// Landmarks of the refined mesh: 468 mesh points and 5 per iris.
 pub const NUM_LANDMARKS: usize = 478;
@@ -122,15 +121,7 @@ pub(crate) fn project_with_matrix(
     width: usize,
     height: usize,
 ) {
-    let (w, h) = (width as f32, height as f32);
-    let roi = RotatedRect {
-        center_x: rect.x_center * w,
-        center_y: rect.y_center * h,
-        width: rect.width * w,
-        height: rect.height * h,
-        rotation: rect.rotation,
-    };
-    let m = sub_rect_to_image_matrix(&roi, width, height);
+    let m = sub_rect_to_image_matrix(&rect.in_pixels(width, height), width, height);
     let xy = |x: f32, y: f32, z: f32| {
         [
             x * m[0] + y * m[1] + z * m[2] + m[3],

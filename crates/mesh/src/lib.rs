@@ -132,9 +132,11 @@ impl std::str::FromStr for MeshModel {
 /// What runs the models.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ExecutionProvider {
-    /// ONNX Runtime's OpenVINO provider on the CPU, in FP32: about 3x faster than the CPU
-    /// provider on these models (bench/mesh_speed.rs). Needs the onnxruntime-openvino build
-    /// (`KAMEN_ORT_OPENVINO_DYLIB`, fetched by scripts/setup.sh).
+    /// ONNX Runtime's OpenVINO provider on the CPU, in FP32, for the landmark models (about 3x
+    /// faster than the CPU provider on them, bench/mesh_speed.rs); the detector and the
+    /// blendshape model run on the same build's CPU provider, as fast for them and quicker to
+    /// start. Needs the onnxruntime-openvino build (`KAMEN_ORT_OPENVINO_DYLIB`, fetched by
+    /// scripts/setup.sh).
     OpenVino,
     /// ONNX Runtime's own CPU provider (`ORT_DYLIB_PATH`).
     Cpu,

@@ -18,6 +18,20 @@ pub(crate) struct NormRect {
     pub rotation: f32,
 }
 
+impl NormRect {
+    /// The rectangle in pixels of a `width` x `height` image (MediaPipe's `GetRoi`).
+    pub(crate) fn in_pixels(&self, width: usize, height: usize) -> RotatedRect {
+        let (w, h) = (width as f32, height as f32);
+        RotatedRect {
+            center_x: self.x_center * w,
+            center_y: self.y_center * h,
+            width: self.width * w,
+            height: self.height * h,
+            rotation: self.rotation,
+        }
+    }
+}
+
 /// Both face graphs grow the rectangle by 1.5 (and square it on its long side in pixels, except
 /// the Face Landmarker's rectangle from a detection).
 const SCALE: f32 = 1.5;

@@ -21,7 +21,7 @@ use std::sync::OnceLock;
 
 use common::{check_pixels, landmark_errors, view};
 use kamen_mesh::{Face, FaceMesh, FaceRect, MeshConfig, MeshModel, NUM_LANDMARKS};
-use kamen_testdata::{Rgb, decode_video, grid_clips, photo_path};
+use kamen_testdata::{Rgb, decode_video, grid_clips};
 use serde::Deserialize;
 
 const MEAN_FLOOR_PX: f64 = 0.1;
@@ -176,8 +176,7 @@ fn photos_in_static_mode_match_mediapipe() {
     let mut mesh = mesh(true);
     let mut stats = Stats::default();
     for entry in &reference().photos {
-        let image = decode_video(&photo_path(&entry.name)).remove(0);
-        stats.compare(entry, &image, &mut mesh);
+        stats.compare(entry, &common::photo(&entry.name), &mut mesh);
     }
     assert_eq!(stats.with_face, 2, "both photos show a face");
     stats.finish("photos_static");
@@ -188,16 +187,15 @@ fn grid_frames_in_static_mode_match_mediapipe() {
     let reference = reference();
     let mut mesh = mesh(true);
     let mut stats = Stats::default();
-    let mut entries = reference.grid_static.iter();
-    for clip in grid_clips() {
-        let frames = decode_video(&clip.path);
-        for i in (0..frames.len()).step_by(reference.grid_static_step) {
-            let entry = entries
-                .next()
-                .expect("reference has every static GRID frame");
-            assert_eq!(entry.name, format!("{}#{i}", clip.name));
-            stats.compare(entry, &frames[i], &mut mesh);
-        }
+    let frames = common::grid_static_frames(reference.grid_static_step);
+    assert_eq!(
+        frames.len(),
+        reference.grid_static.len(),
+        "one entry per frame"
+    );
+    for ((name, frame), entry) in frames.iter().zip(&reference.grid_static) {
+        assert_eq!(&entry.name, name);
+        stats.compare(entry, frame, &mut mesh);
     }
     stats.finish("grid_static");
 }

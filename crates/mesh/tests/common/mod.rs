@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 use kamen_mesh::ImageView;
-use kamen_testdata::{Rgb, decode_video, media_dir, photo_path, workspace_root};
+use kamen_testdata::{Rgb, decode_video, grid_clips, media_dir, photo_path, workspace_root};
 use serde::de::DeserializeOwned;
 use sha2::{Digest, Sha256};
 
@@ -57,6 +57,25 @@ pub fn landmark_errors(got: &[[f32; 3]], want: &[[f64; 3]]) -> Vec<f64> {
     got.iter()
         .zip(want)
         .map(|(g, w)| ((g[0] as f64 - w[0]).powi(2) + (g[1] as f64 - w[1]).powi(2)).sqrt())
+        .collect()
+}
+
+/// A test photo (`astronaut.png`, `grace_hopper.jpg`), decoded as the reference decoded it.
+pub fn photo(name: &str) -> Rgb {
+    decode_video(&photo_path(name)).remove(0)
+}
+
+/// Every `step`-th frame of each GRID clip, named `clip#i`, in the reference's order.
+pub fn grid_static_frames(step: usize) -> Vec<(String, Rgb)> {
+    grid_clips()
+        .into_iter()
+        .flat_map(|clip| {
+            decode_video(&clip.path)
+                .into_iter()
+                .enumerate()
+                .step_by(step)
+                .map(move |(i, frame)| (format!("{}#{i}", clip.name), frame))
+        })
         .collect()
 }
 
