@@ -2,7 +2,7 @@
 //! 478 points) and the Face Landmarker's model (256x256, 478 points). Each crops the rotated
 //! rectangle as MediaPipe's `ImageToTensorCalculator` does (replicated border, values 0..1),
 //! runs the model and gives the face presence (sigmoid of the face flag) and the landmarks
-//! normalized to the image.
+//! normalized to the image (and the Landmarker's model its tongue-out score).
 
 use ort::session::Session;
 use ort::value::TensorRef;
@@ -19,6 +19,16 @@ pub(crate) enum LandmarkModel {
     Attention(Session),
     /// The Face Landmarker's `face_landmarks_detector`.
     Landmarker(Session),
+}
+
+/// What a landmark model found in a crop.
+pub(crate) struct CropLandmarks {
+    /// Face presence, 0..1.
+    pub presence: f32,
+    /// 478 landmarks normalized to the image.
+    pub points: Vec<[f32; 3]>,
+    /// The Landmarker's model's tongue-out score, 0..1.
+    pub tongue_out: Option<f32>,
 }
 
 /// A landmark model with its crop buffers.
@@ -45,12 +55,12 @@ impl FaceLandmarks {
         }
     }
 
-    /// Face presence and the 478 landmarks normalized to the image, for the crop `rect`.
+    /// The landmarks in the crop `rect`.
     pub(crate) fn run(
         &mut self,
         src: &Rgb<'_>,
         rect: &NormRect,
-    ) -> Result<(f32, Vec<[f32; 3]>), MeshError> {
+    ) -> Result<CropLandmarks, MeshError> {
         let size = self.size;
         let roi = rect.in_pixels(src.width, src.height);
         warp::crop(src, &roi, size, size, Border::Replicate, &mut self.pixels);
@@ -58,7 +68,7 @@ impl FaceLandmarks {
             *t = self.values[p as usize];
         }
         let shape = [1usize, size, size, 3];
-        let (flag, mut points) = match &mut self.model {
+        let (flag, mut points, tongue_out) = match &mut self.model {
             LandmarkModel::Attention(session) => {
                 let name = models::ATTENTION.name;
                 let input = TensorRef::from_array_view((shape, &self.tensor[..]))
@@ -77,6 +87,7 @@ impl FaceLandmarks {
                 (
                     output(&outputs, "conv_faceflag")?[0],
                     landmarks::refine(&raw),
+                    None,
                 )
             }
             LandmarkModel::Landmarker(session) => {
@@ -94,7 +105,11 @@ impl FaceLandmarks {
                         landmarks::NUM_LANDMARKS * 3
                     )));
                 }
-                (output(&outputs, "presence")?[0], landmarks::decode(raw))
+                (
+                    output(&outputs, "presence")?[0],
+                    landmarks::decode(raw),
+                    Some(output(&outputs, "tongue_out")?[0]),
+                )
             }
         };
         let presence = 1.0 / (1.0 + (-flag).exp());
@@ -104,6 +119,10 @@ impl FaceLandmarks {
                 landmarks::project_with_matrix(&mut points, rect, src.width, src.height)
             }
         }
-        Ok((presence, points))
+        Ok(CropLandmarks {
+            presence,
+            points,
+            tongue_out,
+        })
     }
 }

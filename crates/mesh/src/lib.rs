@@ -208,6 +208,10 @@ pub struct Face {
     /// `m[row][col]`, translation in the last column). `None` with FaceMesh and for a
     /// degenerate face.
     pub transformation_matrix: Option<Matrix4>,
+    /// Face Landmarker: the landmark model's tongue-out score, 0..1 (ARKit's `tongueOut`,
+    /// which MediaPipe's 52 blendshapes lack: the model computes it, MediaPipe's graph does not
+    /// pass it on). `None` with FaceMesh.
+    pub tongue_out: Option<f32>,
 }
 
 /// What can go wrong; each message is one line saying what to do.

@@ -9,7 +9,7 @@ use std::time::Instant;
 use crate::blendshapes::BlendshapeModel;
 use crate::detector::Detector;
 use crate::geometry::FaceGeometry;
-use crate::landmark_models::{FaceLandmarks, LandmarkModel};
+use crate::landmark_models::{CropLandmarks, FaceLandmarks, LandmarkModel};
 use crate::models::{self, SessionOptions};
 use crate::rect::{self, NormRect};
 use crate::smoothing::LandmarkSmoother;
@@ -95,8 +95,7 @@ impl FaceMesh {
             name: "onnxruntime",
             ms: ms_since(t0),
         });
-        // The sessions are created side by side (OpenVINO compiles each model), the geometry
-        // read meanwhile.
+        // A session per model (OpenVINO compiles the landmark model), then the geometry.
         let (options, detector, landmarks, extras) = match config.model {
             MeshModel::FaceMesh => {
                 let [detector, attention] =
@@ -220,14 +219,14 @@ impl FaceMesh {
         let t0 = Instant::now();
         let mut found = Vec::with_capacity(rois.len());
         for (roi, detection_score) in rois {
-            let (presence, points) = self.landmarks.run(&src, &roi)?;
-            if presence < options.min_presence {
+            let crop = self.landmarks.run(&src, &roi)?;
+            if crop.presence < options.min_presence {
                 continue;
             }
             if video {
-                self.tracked.push(rect::from_landmarks(&points, w, h));
+                self.tracked.push(rect::from_landmarks(&crop.points, w, h));
             }
-            found.push((roi, presence, detection_score, points));
+            found.push((roi, detection_score, crop));
         }
         // The Face Landmarker smooths the landmarks of a single tracked face over time and
         // starts over on a frame without it.
@@ -237,14 +236,14 @@ impl FaceMesh {
             && let Some(t) = timestamp_us
         {
             match found.first_mut() {
-                Some((_, _, _, points)) => extras.smoother.apply(points, w, h, t),
+                Some((_, _, crop)) => extras.smoother.apply(&mut crop.points, w, h, t),
                 None => extras.smoother.reset(),
             }
         }
         self.times.landmarks_ms = ms_since(t0);
         found
             .into_iter()
-            .map(|(roi, presence, score, points)| self.face(roi, presence, score, points, w, h))
+            .map(|(roi, score, crop)| self.face(roi, score, crop, w, h))
             .collect()
     }
 
@@ -267,12 +266,12 @@ impl FaceMesh {
             rotation: rect.rotation,
         };
         let t0 = Instant::now();
-        let (presence, points) = self.landmarks.run(&src, &roi)?;
+        let crop = self.landmarks.run(&src, &roi)?;
         self.times.landmarks_ms = ms_since(t0);
-        if presence < self.options.min_presence {
+        if crop.presence < self.options.min_presence {
             return Ok(None);
         }
-        let face = self.face(roi, presence, None, points, image.width, image.height)?;
+        let face = self.face(roi, None, crop, image.width, image.height)?;
         Ok(Some(face))
     }
 
@@ -280,12 +279,16 @@ impl FaceMesh {
     fn face(
         &mut self,
         roi: NormRect,
-        presence: f32,
         detection_score: Option<f32>,
-        mut points: Vec<[f32; 3]>,
+        crop: CropLandmarks,
         width: u32,
         height: u32,
     ) -> Result<Face, MeshError> {
+        let CropLandmarks {
+            presence,
+            mut points,
+            tongue_out,
+        } = crop;
         let (mut blendshapes, mut transformation_matrix) = (None, None);
         if let Some(extras) = &mut self.extras {
             let t0 = Instant::now();
@@ -314,6 +317,7 @@ impl FaceMesh {
             detection_score,
             blendshapes,
             transformation_matrix,
+            tongue_out,
         })
     }
 

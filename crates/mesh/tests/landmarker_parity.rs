@@ -186,6 +186,11 @@ impl Stats {
                 ));
             }
 
+            // MediaPipe's graph does not give the model's tongue-out score: only its range here.
+            let tongue = face
+                .tongue_out
+                .unwrap_or_else(|| panic!("{name}: no tongue score"));
+            assert!((0.0..=1.0).contains(&tongue), "{name}: tongue {tongue}");
             assert_eq!(
                 want.blendshape_names, BLENDSHAPE_NAMES,
                 "{name}: MediaPipe's names"

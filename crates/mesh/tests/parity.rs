@@ -115,6 +115,9 @@ impl Stats {
         }
         for (face, want) in faces.iter().zip(&entry.faces) {
             assert_eq!(face.landmarks.len(), NUM_LANDMARKS);
+            // FaceMesh has landmarks only.
+            assert!(face.blendshapes.is_none() && face.transformation_matrix.is_none());
+            assert!(face.tongue_out.is_none());
             assert_eq!(want.len(), NUM_LANDMARKS);
             let errors = landmark_errors(&face.landmarks, want);
             let depth = face
