@@ -128,16 +128,24 @@ describe('avatars load and render', () => {
     }
   });
 
-  test('the original VALID file names the unsupported extension on the page', async () => {
-    const page = await openAnimator(browser, relay, `avatar=/avatars/valid_white_m_1_casual.glb&gui=0&${BG}`);
+  test('a file requiring an extension kamen lacks names it on the page', async () => {
+    const dir = tempDir('kamen-unsupported-');
+    const gltf = JSON.parse(quadGltf(null));
+    gltf.extensionsUsed.push('EXT_example_unsupported');
+    gltf.extensionsRequired = ['EXT_example_unsupported'];
+    writeFileSync(path.join(dir, 'needs_more.gltf'), JSON.stringify(gltf));
+    const own = await startRelay({ configsDir: configs, args: ['--avatars', dir] });
+    const page = await openAnimator(browser, own, `avatar=/avatars/needs_more.gltf&gui=0&${BG}`);
     try {
       const box = page.locator('#kamen-errors');
       await box.waitFor({ state: 'visible', timeout: 10000 });
       const text = await box.textContent();
-      assert.match(text, /EXT_meshopt_compression/);
-      assert.match(text, /valid_white_m_1_casual\.glb/);
+      assert.match(text, /needs_more\.gltf: unsupported required glTF extension: EXT_example_unsupported/);
+      assert.match(text, /kamen supports .*KHR_mesh_quantization/, 'the supported ones are listed');
     } finally {
       await page.close();
+      await own.stop();
+      removeDir(dir);
     }
   });
 
@@ -338,7 +346,8 @@ test('a thesis-format config drives its bones from legacy values', async () => {
     const legacy = { gap: 0.02, rot: 0, nod: 0, turn: 20, blinkL: 0.4, blinkR: 0.4,
       eye_L_H: 0.5, eye_R_H: 0.5, eye_L_V: 0.5, eye_R_V: 0.5 };
     await pub.stream({ ...NEUTRAL, mouth: { ...NEUTRAL.mouth, open: 1 }, legacy }, 300);
-    await waitHook(page, () => Math.abs(window.kamen.avatars[0].bones.Head[1]) > 0.1);
+    // The rest pose of this Head already turns −19°: wait for the thesis's +20°.
+    await waitHook(page, () => window.kamen.avatars[0].bones.Head[1] > 0.15);
     const q = (await hook(page)).avatars[0].bones.Head;
     const expected = [0, Math.sin((20 * 0.0174533) / 2), 0, Math.cos((20 * 0.0174533) / 2)];
     assert.ok(angleBetween(q, expected) < 1e-3, `Head ${q} vs ${expected}`);
