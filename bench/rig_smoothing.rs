@@ -8,6 +8,7 @@
 #[path = "../crates/rig/tests/common/mod.rs"]
 mod common;
 
+use kamen_rig::FaceInput;
 use kamen_rig::{FaceParams, OneEuro, OneEuroParams, Rig, RigConfig};
 use kamen_testdata::{decode_video, grid_clip};
 
@@ -68,7 +69,14 @@ fn main() {
         landmarks
             .iter()
             .enumerate()
-            .map(|(i, l)| rig.update(l.as_deref(), width, height, common::frame_time(i)))
+            .map(|(i, l)| {
+                rig.update(
+                    l.as_deref().map(FaceInput::landmarks),
+                    width,
+                    height,
+                    common::frame_time(i),
+                )
+            })
             .collect()
     };
     // KAMEN_RIG_CONFIG: a RigConfig JSON to measure instead of the defaults (for tuning).

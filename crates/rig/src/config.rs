@@ -91,6 +91,8 @@ pub struct Smoothing {
     pub gaze: OneEuroParams,
     pub mouth: OneEuroParams,
     pub brows: OneEuroParams,
+    /// The face model's own blendshape scores (Face Landmarker).
+    pub shapes: OneEuroParams,
     /// The thesis's values (ratios and angles of very different scales, so speed-adaptation is
     /// off by default: a plain low-pass).
     pub legacy: OneEuroParams,
@@ -105,6 +107,7 @@ impl Default for Smoothing {
             gaze: OneEuroParams::new(1.2, 2.0, 2.0),
             mouth: OneEuroParams::new(2.5, 3.0, 4.0),
             brows: OneEuroParams::new(1.2, 4.0, 2.0),
+            shapes: OneEuroParams::new(2.0, 3.0, 4.0),
             legacy: OneEuroParams::new(3.0, 0.0, 1.0),
         }
     }

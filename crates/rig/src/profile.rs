@@ -35,6 +35,9 @@ pub struct Profile {
     pub neutral: Measurements,
     /// Opening of each eye (`[left, right]`, fraction of open) taken as fully closed.
     pub eye_closed: [f32; 2],
+    /// The face model's 52 blendshape scores on the neutral face (`ARKIT_BLENDSHAPES` order),
+    /// their rest levels. Empty: learnt on the fly.
+    pub shape_rest: Vec<f32>,
 }
 
 impl Default for Profile {
@@ -47,6 +50,7 @@ impl Default for Profile {
             neutral_face: Vec::new(),
             neutral: features::measure(&face, corner_distance(&face)),
             eye_closed: [DEFAULT_EYE_CLOSED; 2],
+            shape_rest: Vec::new(),
         }
     }
 }
@@ -83,6 +87,15 @@ impl Profile {
             .chain(profile.neutral_face.iter().flatten());
         if numbers.copied().any(|v| !v.is_finite()) {
             return invalid("a value is not a finite number".into());
+        }
+        let shapes = kamen_protocol::ARKIT_BLENDSHAPES.len();
+        if !profile.shape_rest.is_empty()
+            && (profile.shape_rest.len() != shapes
+                || profile.shape_rest.iter().any(|v| !(0.0..=1.0).contains(v)))
+        {
+            return invalid(format!(
+                "shape_rest must be {shapes} scores from 0 to 1, or empty"
+            ));
         }
         // All points in one place would make every later face scale 0.
         if let Some(first) = profile.neutral_face.first()
@@ -141,6 +154,8 @@ pub struct Calibrator {
     positions: Vec<Point>,
     faces: Vec<Vec<Point>>,
     samples: Vec<Measurements>,
+    /// The face model's scores, when it gives them.
+    shapes: Vec<crate::learned::Scores>,
 }
 
 impl Calibrator {
@@ -151,13 +166,18 @@ impl Calibrator {
             positions: Vec::new(),
             faces: Vec::new(),
             samples: Vec::new(),
+            shapes: Vec::new(),
         }
     }
 
-    /// Adds one frame's landmarks; returns the progress 0..1 (1 = enough frames, call
+    /// Adds one frame's face; returns the progress 0..1 (1 = enough frames, call
     /// [`Calibrator::finish`]). Frames beyond the requested count are ignored.
-    pub fn push(&mut self, landmarks: &[[f32; 3]], width: u32, height: u32) -> f32 {
+    pub fn push(&mut self, face: crate::FaceInput<'_>, width: u32, height: u32) -> f32 {
+        let landmarks = face.landmarks;
         if self.samples.len() < self.frames && landmarks.len() >= landmarks::COUNT {
+            if let Some(scores) = face.shapes {
+                self.shapes.push(*scores);
+            }
             let face = reference().points();
             let target: Vec<Point> = STABLE.iter().map(|&i| face[i]).collect();
             let fitted = fit(landmarks, width, height, &target);
@@ -210,6 +230,19 @@ impl Calibrator {
                 DEFAULT_EYE_CLOSED
             }
         });
+        // The model's neutral scores: their medians over the capture (every frame had them, or
+        // none did).
+        let shape_rest = if self.shapes.len() == n {
+            (0..kamen_protocol::ARKIT_BLENDSHAPES.len())
+                .map(|k| {
+                    let mut v: Vec<f32> = self.shapes.iter().map(|s| s[k]).collect();
+                    let mid = v.len() / 2;
+                    *v.select_nth_unstable_by(mid, f32::total_cmp).1
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
         Some(Profile {
             version: PROFILE_VERSION,
             head_offset: [yaw as f32, pitch as f32, roll as f32],
@@ -217,6 +250,7 @@ impl Calibrator {
             neutral_face,
             neutral,
             eye_closed,
+            shape_rest,
         })
     }
 }

@@ -2,7 +2,9 @@
 
 use std::collections::BTreeMap;
 
-use kamen_protocol::{Brows, Eyes, FaceFrame, Head, Legacy, MAX_HEAD_OFFSET, Mouth, VERSION};
+use kamen_protocol::{
+    ARKIT_BLENDSHAPES, Brows, Eyes, FaceFrame, Head, Legacy, MAX_HEAD_OFFSET, Mouth, VERSION,
+};
 use nalgebra::Rotation3;
 
 use crate::config::RigConfig;
@@ -11,6 +13,7 @@ use crate::features::{self, Measurements};
 use crate::filter::{OneEuro, OneEuroParams};
 use crate::geometry::{self, Point};
 use crate::landmarks;
+use crate::learned::{self, RestLevels, Scores, relative};
 use crate::legacy;
 use crate::mouth::visemes;
 use crate::profile::{Profile, fit};
@@ -26,7 +29,8 @@ pub struct FaceParams {
     pub eyes: Eyes,
     pub mouth: Mouth,
     pub brows: Brows,
-    /// ARKit blendshapes (see the crate docs for the list).
+    /// ARKit blendshapes: all 52 from a face model that scores them (the Face Landmarker),
+    /// else the geometric ones (see the crate docs).
     pub shapes: BTreeMap<String, f32>,
     pub legacy: Legacy,
 }
@@ -56,15 +60,52 @@ const RESET_AFTER_US: u64 = 500_000;
 /// Time step assumed when timestamps do not advance (a still image processed twice).
 const FALLBACK_DT: f64 = 1.0 / 30.0;
 
-#[derive(Debug, Clone, Default)]
+/// What the face model saw in one frame.
+#[derive(Debug, Clone, Copy)]
+pub struct FaceInput<'a> {
+    /// The mesh's 478 points (pixels, relative depth × width).
+    pub landmarks: &'a [[f32; 3]],
+    /// The model's blendshape scores in `kamen_protocol::ARKIT_BLENDSHAPES` order, when it
+    /// gives them (the Face Landmarker does, FaceMesh does not).
+    pub shapes: Option<&'a Scores>,
+}
+
+impl<'a> FaceInput<'a> {
+    /// Landmarks alone (FaceMesh).
+    pub fn landmarks(landmarks: &'a [[f32; 3]]) -> Self {
+        FaceInput {
+            landmarks,
+            shapes: None,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
 struct Filters {
     head_rotation: [OneEuro; 3],
     head_position: [OneEuro; 3],
     blink: [OneEuro; 4],
+    /// The model's 52 scores relative to their rest levels.
+    learned: [OneEuro; ARKIT_BLENDSHAPES.len()],
     gaze: [OneEuro; 4],
     mouth: [OneEuro; 6],
     brows: [OneEuro; 4],
     legacy: [OneEuro; 10],
+}
+
+impl Default for Filters {
+    fn default() -> Self {
+        Filters {
+            head_rotation: Default::default(),
+            head_position: Default::default(),
+            blink: Default::default(),
+            learned: std::array::from_fn(|_| OneEuro::default()),
+            gaze: Default::default(),
+            mouth: Default::default(),
+            brows: Default::default(),
+            legacy: Default::default(),
+        }
+    }
 }
 
 impl Filters {
@@ -95,6 +136,8 @@ pub struct Rig {
     unit: f64,
     offset: Rotation3<f64>,
     eye_ranges: [EyeRange; 2],
+    /// Where the model's scores rest for this user (when not calibrated).
+    rest: RestLevels,
     filters: Filters,
     gaze: [[f32; 2]; 2],
     last: FaceParams,
@@ -110,6 +153,7 @@ impl Rig {
             unit: 1.0,
             offset: Rotation3::identity(),
             eye_ranges: Default::default(),
+            rest: RestLevels::default(),
             filters: Filters::default(),
             gaze: [[0.0; 2]; 2],
             last: FaceParams::default(),
@@ -128,6 +172,7 @@ impl Rig {
         self.offset = geometry::from_euler(yaw, pitch, roll);
         self.profile = profile;
         self.eye_ranges.iter_mut().for_each(EyeRange::clear);
+        self.rest.clear();
         self.filters.reset();
     }
 
@@ -139,23 +184,23 @@ impl Rig {
         &self.config
     }
 
-    /// One frame: `landmarks` are the mesh's 478 points (pixels, relative depth × width) or
-    /// `None` when no face was found (the last pose is held, `face` = false). `t_us` is the
-    /// capture time in microseconds.
+    /// One frame: what the face model saw, or `None` when no face was found (the last pose is
+    /// held, `face` = false). `t_us` is the capture time in microseconds.
     pub fn update(
         &mut self,
-        landmarks: Option<&[[f32; 3]]>,
+        face: Option<FaceInput<'_>>,
         width: u32,
         height: u32,
         t_us: u64,
     ) -> FaceParams {
-        let usable = |l: &&[[f32; 3]]| {
-            l.len() >= landmarks::COUNT
+        let usable = |f: &FaceInput<'_>| {
+            f.landmarks.len() >= landmarks::COUNT
                 && width > 0
                 && height > 0
-                && l.iter().flatten().all(|v| v.is_finite())
+                && f.landmarks.iter().flatten().all(|v| v.is_finite())
+                && f.shapes.is_none_or(|s| s.iter().all(|v| v.is_finite()))
         };
-        let Some(points) = landmarks.filter(usable) else {
+        let Some(face) = face.filter(usable) else {
             self.last.face = false;
             return self.last.clone();
         };
@@ -170,10 +215,11 @@ impl Rig {
             None => 0.0,
         };
         self.last_face_us = Some(t_us);
+        let points = face.landmarks;
         let fitted = fit(points, width, height, &self.target);
         let m = features::measure(&fitted.head_frame, self.unit);
         let camera_yaw = geometry::euler(&fitted.pose.rotation)[0] as f32;
-        let params = self.parameters(
+        let mut params = self.parameters(
             &fitted.pose,
             &m,
             camera_yaw,
@@ -183,8 +229,51 @@ impl Rig {
             t_us,
             dt,
         );
+        if let Some(scores) = face.shapes {
+            self.apply_learned(&mut params, scores, t_us, dt);
+        }
         self.last = params.clone();
         params
+    }
+
+    /// The model's own scores in the outputs they measure better than the geometry (see
+    /// README, "Face parameters"): every ARKit shape, the blinks (the mean of both measures),
+    /// the smiles and the brows. Mouth opening, width, visemes and gaze stay geometric.
+    fn apply_learned(&mut self, params: &mut FaceParams, scores: &Scores, t_us: u64, dt: f64) {
+        let smoothing = &self.config.smoothing;
+        let calibrated: Option<Scores> = self.profile.shape_rest.as_slice().try_into().ok();
+        let rest = self.rest.update(t_us, scores, calibrated.as_ref());
+        let filters = &mut self.filters;
+        let mut value: Scores = std::array::from_fn(|i| relative(scores[i], rest[i]));
+        for (v, f) in value.iter_mut().zip(filters.learned.iter_mut()) {
+            *v = f
+                .filter(f64::from(*v), dt, &smoothing.shapes)
+                .clamp(0.0, 1.0) as f32;
+        }
+        let s = |name: &str| value[learned::index(name)];
+
+        // Blinks: the geometric lid opening (smoothed) and the model's score agree on closed
+        // eyes and err differently around them (the geometry lingers after a blink, the score
+        // wavers on half-shut lids): their mean is the blink. The score is taken as it comes —
+        // smoothing it too would add the lag the geometry already has.
+        let eyes = &mut params.eyes;
+        let score = |name: &str| scores[learned::index(name)];
+        eyes.blink_l = (0.5 * (eyes.blink_l + score("eyeBlinkLeft"))).clamp(0.0, 1.0);
+        eyes.blink_r = (0.5 * (eyes.blink_r + score("eyeBlinkRight"))).clamp(0.0, 1.0);
+        params.mouth.smile_l = s("mouthSmileLeft");
+        params.mouth.smile_r = s("mouthSmileRight");
+        let up = |outer: &str, down: &str| {
+            (0.5 * (s("browInnerUp") + s(outer)) - s(down)).clamp(-1.0, 1.0)
+        };
+        params.brows.up_l = up("browOuterUpLeft", "browDownLeft");
+        params.brows.up_r = up("browOuterUpRight", "browDownRight");
+        value[learned::index("eyeBlinkLeft")] = eyes.blink_l;
+        value[learned::index("eyeBlinkRight")] = eyes.blink_r;
+        params.shapes = ARKIT_BLENDSHAPES
+            .iter()
+            .zip(value)
+            .map(|(name, v)| (name.to_string(), v))
+            .collect();
     }
 
     #[allow(clippy::too_many_arguments)]

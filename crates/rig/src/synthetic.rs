@@ -90,7 +90,7 @@ fn shape_eye(points: &mut [Point], eye: &Eye, opening: f64, gaze: [f32; 2], conf
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::Rig;
+    use crate::{FaceInput, Rig};
 
     /// Both eyes blinking by `blink` and looking at `gaze`, the mouth open by `open`.
     pub(crate) fn shaped(blink: f32, gaze: [f32; 2], open: f32) -> (Eyes, Mouth) {
@@ -114,25 +114,32 @@ pub(crate) mod tests {
         let (eyes, mouth) = shaped(0.0, [0.2, 0.0], 0.3);
         let good = face(&Head::default(), &eyes, &mouth, &config, width, height);
         let mut rig = Rig::new(config.clone());
-        let first = rig.update(Some(&good), width, height, 0);
+        let first = rig.update(Some(FaceInput::landmarks(&good)), width, height, 0);
         assert!(first.face && first.to_frame(0, 0, "t").validate().is_ok());
         let mut nan = good.clone();
         nan[10][0] = f32::NAN;
         assert!(
-            !rig.update(Some(&nan), width, height, 33_000).face,
+            !rig.update(Some(FaceInput::landmarks(&nan)), width, height, 33_000)
+                .face,
             "NaN: no face"
         );
         assert!(
-            !rig.update(Some(&good), 0, height, 66_000).face,
+            !rig.update(Some(FaceInput::landmarks(&good)), 0, height, 66_000)
+                .face,
             "no picture: no face"
         );
         // Every point in one place: a degenerate face.
         let collapsed = vec![good[1]; good.len()];
-        rig.update(Some(&collapsed), width, height, 99_000);
+        rig.update(
+            Some(FaceInput::landmarks(&collapsed)),
+            width,
+            height,
+            99_000,
+        );
         // Every later frame is valid again, and the filters settle back where they were.
         let mut after = first.clone();
         for i in 4..40u64 {
-            after = rig.update(Some(&good), width, height, i * 33_000);
+            after = rig.update(Some(FaceInput::landmarks(&good)), width, height, i * 33_000);
             let frame = after.to_frame(i, i * 33_000, "t");
             assert!(after.face && frame.validate().is_ok(), "{i}: {frame:?}");
         }
@@ -177,7 +184,12 @@ pub(crate) mod tests {
         for (head, blink, gaze, open) in cases {
             let (eyes, mouth) = shaped(blink, gaze, open);
             let landmarks = face(&head, &eyes, &mouth, &config, width, height);
-            let read = Rig::new(config.clone()).update(Some(&landmarks), width, height, 0);
+            let read = Rig::new(config.clone()).update(
+                Some(FaceInput::landmarks(&landmarks)),
+                width,
+                height,
+                0,
+            );
             let angles = |h: &Head| [h.yaw, h.pitch, h.roll].map(f32::to_degrees);
             for (got, want) in angles(&read.head).iter().zip(angles(&head)) {
                 assert!((got - want).abs() < 0.5, "{:?} for {head:?}", read.head);

@@ -3,6 +3,7 @@
 
 mod common;
 
+use kamen_rig::FaceInput;
 use std::process::{Command, Stdio};
 
 use kamen_rig::{Rig, RigConfig};
@@ -52,7 +53,12 @@ fn blinks_mouth_and_legacy_on_grid_clips() {
         let mut open = Vec::new();
         let mut legacy = Vec::new();
         for (i, l) in landmarks.iter().enumerate() {
-            let params = rig.update(l.as_deref(), width, height, common::frame_time(i));
+            let params = rig.update(
+                l.as_deref().map(FaceInput::landmarks),
+                width,
+                height,
+                common::frame_time(i),
+            );
             assert!(params.face, "{}: no face at frame {i}", clip.name);
             let frame = params.to_frame(i as u64, common::frame_time(i), "test");
             frame

@@ -3,12 +3,18 @@
 
 mod common;
 
+use kamen_rig::FaceInput;
 use kamen_rig::{FaceParams, Rig, RigConfig};
 use kamen_testdata::{Rgb, load_rgb, photo_path};
 
 fn pose(image: &Rgb) -> FaceParams {
     let landmarks = common::image_landmarks(image).expect("a face in the photo");
-    Rig::new(RigConfig::default()).update(Some(&landmarks), image.width, image.height, 0)
+    Rig::new(RigConfig::default()).update(
+        Some(FaceInput::landmarks(&landmarks)),
+        image.width,
+        image.height,
+        0,
+    )
 }
 
 #[test]

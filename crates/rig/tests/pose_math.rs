@@ -3,6 +3,7 @@
 
 mod common;
 
+use kamen_rig::FaceInput;
 use kamen_rig::geometry::{self, Camera, back_project, from_euler, project};
 use kamen_rig::landmarks::STABLE;
 use kamen_rig::{Calibrator, Profile, Rig, RigConfig};
@@ -10,7 +11,7 @@ use kamen_testdata::{decode_video, grid_clip, load_rgb, photo_path};
 
 fn check_face(name: &str, landmarks: &[[f32; 3]], width: u32, height: u32) -> f64 {
     let mut calibrator = Calibrator::new(1);
-    calibrator.push(landmarks, width, height);
+    calibrator.push(FaceInput::landmarks(landmarks), width, height);
     let profile = calibrator.finish().expect("profile");
     // The profile survives its JSON file.
     let profile = Profile::from_json(&profile.to_json()).expect("profile parses");
@@ -39,7 +40,9 @@ fn check_face(name: &str, landmarks: &[[f32; 3]], width: u32, height: u32) -> f6
                 let synthetic = project(&turned, &camera, &STABLE);
                 let mut rig = Rig::new(RigConfig::default());
                 rig.set_profile(profile.clone());
-                let head = rig.update(Some(&synthetic), width, height, 0).head;
+                let head = rig
+                    .update(Some(FaceInput::landmarks(&synthetic)), width, height, 0)
+                    .head;
                 for (got, want) in [(head.yaw, yaw), (head.pitch, pitch), (head.roll, roll)] {
                     worst = worst.max((f64::from(got).to_degrees() - want).abs());
                 }
@@ -79,7 +82,7 @@ fn neutral_pose_reads_zero_after_calibration() {
     let mut calibrator = Calibrator::new(11);
     let mut progress = 0.0;
     for l in landmarks.iter().flatten() {
-        progress = calibrator.push(l, frames[0].width, frames[0].height);
+        progress = calibrator.push(FaceInput::landmarks(l), frames[0].width, frames[0].height);
     }
     assert_eq!(progress, 1.0);
     let profile = calibrator.finish().expect("profile");
@@ -95,7 +98,7 @@ fn neutral_pose_reads_zero_after_calibration() {
     let mut worst = [0.0f32; 3];
     for (i, l) in landmarks.iter().enumerate() {
         let p = rig.update(
-            l.as_deref(),
+            l.as_deref().map(FaceInput::landmarks),
             frames[0].width,
             frames[0].height,
             common::frame_time(i),

@@ -1,10 +1,30 @@
 //! Landmarks of real faces for kamen-rig's tests: the face mesh on the shared media.
 #![allow(dead_code)]
 
-use kamen_mesh::{FaceMesh, ImageView, MeshConfig};
+use kamen_mesh::{BLENDSHAPE_NAMES, FaceMesh, ImageView, MeshConfig, MeshModel};
+use kamen_rig::FaceInput;
+use kamen_rig::learned::{Scores, from_named};
 use kamen_testdata::Rgb;
 
 pub type Landmarks = Vec<[f32; 3]>;
+
+/// What the face model saw: landmarks, and the Face Landmarker's 52 scores.
+#[derive(Debug, Clone)]
+pub struct Seen {
+    pub landmarks: Landmarks,
+    pub shapes: Option<Scores>,
+    /// The Face Landmarker's facial transformation matrix (row-major).
+    pub transform: Option<[[f32; 4]; 4]>,
+}
+
+impl Seen {
+    pub fn input(&self) -> FaceInput<'_> {
+        FaceInput {
+            landmarks: &self.landmarks,
+            shapes: self.shapes.as_ref(),
+        }
+    }
+}
 
 /// The MediaPipe venv's Python (scripts/setup.sh --test creates it; it has OpenCV too).
 pub fn mediapipe_python() -> String {
@@ -16,9 +36,54 @@ pub fn mediapipe_python() -> String {
     })
 }
 
+/// Every frame of a video in video (tracking) mode, with `model`: what the tracker sees.
+pub fn video_faces(frames: &[Rgb], model: MeshModel) -> Vec<Option<Seen>> {
+    faces(frames, model, false)
+}
+
+/// One image in static mode, with the Face Landmarker.
+pub fn image_face(image: &Rgb) -> Option<Seen> {
+    faces(std::slice::from_ref(image), MeshModel::Landmarker, true)
+        .pop()
+        .flatten()
+}
+
+fn faces(frames: &[Rgb], model: MeshModel, static_image_mode: bool) -> Vec<Option<Seen>> {
+    let config = MeshConfig {
+        model,
+        static_image_mode,
+        ..MeshConfig::default()
+    };
+    let mut mesh = FaceMesh::new(&config).unwrap_or_else(|e| panic!("kamen-mesh: {e}"));
+    frames
+        .iter()
+        .map(|f| {
+            let image = ImageView {
+                width: f.width,
+                height: f.height,
+                data: &f.data,
+            };
+            let face = mesh
+                .process(image)
+                .unwrap_or_else(|e| panic!("kamen-mesh: {e}"))
+                .into_iter()
+                .next()?;
+            let shapes = face
+                .blendshapes
+                .map(|b| from_named(&BLENDSHAPE_NAMES, &b, face.tongue_out));
+            Some(Seen {
+                landmarks: face.landmarks,
+                shapes,
+                transform: face.transformation_matrix,
+            })
+        })
+        .collect()
+}
+
 fn run_mesh(frames: &[Rgb], static_mode: bool) -> Vec<Option<Landmarks>> {
     let config = MeshConfig {
         static_image_mode: static_mode,
+        model: MeshModel::FaceMesh,
         ..MeshConfig::default()
     };
     let mut mesh = FaceMesh::new(&config).unwrap_or_else(|e| panic!("kamen-mesh: {e}"));
@@ -38,12 +103,12 @@ fn run_mesh(frames: &[Rgb], static_mode: bool) -> Vec<Option<Landmarks>> {
         .collect()
 }
 
-/// Every frame of a video in video (tracking) mode.
+/// Every frame of a video in video (tracking) mode, FaceMesh's landmarks.
 pub fn video_landmarks(frames: &[Rgb]) -> Vec<Option<Landmarks>> {
     run_mesh(frames, false)
 }
 
-/// One image in static mode.
+/// One image in static mode, FaceMesh's landmarks.
 pub fn image_landmarks(image: &Rgb) -> Option<Landmarks> {
     run_mesh(std::slice::from_ref(image), true).pop().flatten()
 }
