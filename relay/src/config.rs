@@ -7,6 +7,7 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use clap::Parser;
 
+use crate::host::{AllowedHost, parse_allowed_host};
 use crate::origin::{Origin, parse_origin};
 
 /// The repository root (this crate's parent), for the demo's default paths.
@@ -63,6 +64,11 @@ pub struct Args {
     /// Extra browser origin allowed to open websockets, e.g. http://studio.local:8080 (repeatable).
     #[arg(long = "allow-origin", value_name = "ORIGIN")]
     pub allow_origins: Vec<String>,
+    /// Another name requests may address this relay by (the `Host` header), e.g. studio.local or
+    /// a reverse proxy's public name (repeatable). Loopback, this machine's address the request
+    /// came in on and the hosts of --allow-origin need none.
+    #[arg(long = "allow-host", value_name = "NAME")]
+    pub allow_hosts: Vec<String>,
     /// PEM certificate chain: serve https:// and wss:// (with --tls-key).
     #[arg(long, value_name = "FILE", requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
@@ -116,6 +122,8 @@ pub struct Settings {
     pub publish_token_generated: bool,
     pub subscriber_token: Option<String>,
     pub allow_origins: Vec<Origin>,
+    /// `--allow-host` names and the hosts of `--allow-origin`.
+    pub allow_hosts: Vec<AllowedHost>,
     pub tls: Option<TlsFiles>,
     pub legacy: bool,
     pub allow_takeover: bool,
@@ -152,7 +160,7 @@ impl Args {
             .subscriber_token
             .map(|t| non_empty(t, "--subscriber-token"))
             .transpose()?;
-        let allow_origins = self
+        let allow_origins: Vec<Origin> = self
             .allow_origins
             .iter()
             .map(|o| {
@@ -161,6 +169,18 @@ impl Args {
                 })
             })
             .collect::<anyhow::Result<_>>()?;
+        let mut allow_hosts = self
+            .allow_hosts
+            .iter()
+            .map(|h| parse_allowed_host(h).with_context(|| format!("--allow-host {h:?}")))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        for origin in &allow_origins {
+            let host = parse_allowed_host(origin.host())
+                .with_context(|| format!("--allow-origin host {:?}", origin.host()))?;
+            if !allow_hosts.contains(&host) {
+                allow_hosts.push(host);
+            }
+        }
         let repo = repo_root();
         let avatar_dirs = if self.avatars.is_empty() {
             vec![repo.join("assets/avatars")]
@@ -195,6 +215,7 @@ impl Args {
             publish_token_generated,
             subscriber_token,
             allow_origins,
+            allow_hosts,
             tls: self
                 .tls_cert
                 .zip(self.tls_key)

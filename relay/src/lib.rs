@@ -7,6 +7,7 @@
 mod channels;
 mod config;
 mod files;
+mod host;
 mod limits;
 mod metrics;
 mod origin;

@@ -56,9 +56,10 @@ pub struct Metrics {
 
 /// Every `reason` label of `kamen_relay_rejected`: listed so that each series exists (at 0) from
 /// the start, as dashboards and alerts expect.
-const REJECTED: [&str; 16] = [
-    // Refused before or at the websocket handshake.
+const REJECTED: [&str; 20] = [
+    // Refused before or at the websocket handshake (or any HTTP request, for `host`).
     "connection_limit",
+    "host",
     "handshake_timeout",
     "tls",
     "origin",
@@ -71,6 +72,9 @@ const REJECTED: [&str; 16] = [
     "too_large",
     "json",
     "schema",
+    "duplicate_key",
+    "reserved_type",
+    "structure",
     "version",
     "range",
     "binary",
@@ -253,5 +257,19 @@ impl Metrics {
         prometheus_client::encoding::text::encode(&mut text, &self.registry)
             .expect("writing to a String cannot fail");
         text
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_message_rejection_of_the_protocol_is_a_listed_reason() {
+        for reason in kamen_protocol::ProtocolError::REASONS {
+            assert!(REJECTED.contains(&reason), "{reason}");
+        }
+        let text = Metrics::default().encode();
+        assert!(text.contains("kamen_relay_rejected_total{reason=\"duplicate_key\"} 0"));
     }
 }

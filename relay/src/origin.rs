@@ -11,6 +11,8 @@ use std::net::IpAddr;
 use anyhow::{Context, bail};
 use axum::http::{HeaderMap, Uri, header, uri::Authority};
 
+use crate::host::{AllowedHost, parse_allowed_host};
+
 /// A web origin: scheme, host and port (defaults made explicit), compared case-insensitively.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Origin {
@@ -33,6 +35,12 @@ pub fn parse_origin(text: &str) -> anyhow::Result<Origin> {
     Ok(origin_of(authority, secure))
 }
 
+impl Origin {
+    pub fn host(&self) -> &str {
+        &self.host
+    }
+}
+
 fn origin_of(authority: &Authority, secure: bool) -> Origin {
     Origin {
         secure,
@@ -43,8 +51,14 @@ fn origin_of(authority: &Authority, secure: bool) -> Origin {
     }
 }
 
-/// Whether a websocket request with these headers may be accepted.
-pub fn allowed(headers: &HeaderMap, tls: bool, allow_list: &[Origin]) -> bool {
+/// Whether a websocket request with these headers may be accepted. `trusted` hosts (from
+/// `--allow-host`) count as local names: the operator vouches that they are this relay.
+pub fn allowed(
+    headers: &HeaderMap,
+    tls: bool,
+    allow_list: &[Origin],
+    trusted: &[AllowedHost],
+) -> bool {
     let Some(origin) = headers.get(header::ORIGIN) else {
         return true;
     };
@@ -61,7 +75,9 @@ pub fn allowed(headers: &HeaderMap, tls: bool, allow_list: &[Origin]) -> bool {
     else {
         return false;
     };
-    origin == origin_of(&host, tls) && is_local_name(&origin.host)
+    origin == origin_of(&host, tls)
+        && (is_local_name(&origin.host)
+            || parse_allowed_host(&origin.host).is_ok_and(|h| trusted.contains(&h)))
 }
 
 /// An IP literal (bracketed for IPv6) or `localhost`: names no DNS answer can point elsewhere.
@@ -86,7 +102,7 @@ mod tests {
 
     #[test]
     fn programs_without_origin_are_allowed() {
-        assert!(allowed(&headers(None, "evil.example"), false, &[]));
+        assert!(allowed(&headers(None, "evil.example"), false, &[], &[]));
     }
 
     #[test]
@@ -98,13 +114,14 @@ mod tests {
             ("http://192.168.1.20", "192.168.1.20:80"),
         ] {
             assert!(
-                allowed(&headers(Some(origin), host), false, &[]),
+                allowed(&headers(Some(origin), host), false, &[], &[]),
                 "{origin}"
             );
         }
         assert!(allowed(
             &headers(Some("https://127.0.0.1"), "127.0.0.1"),
             true,
+            &[],
             &[]
         ));
     }
@@ -120,7 +137,7 @@ mod tests {
             ("null", "127.0.0.1:8765"),
         ] {
             assert!(
-                !allowed(&headers(Some(origin), host), false, &[]),
+                !allowed(&headers(Some(origin), host), false, &[], &[]),
                 "{origin}"
             );
         }
@@ -132,12 +149,14 @@ mod tests {
         assert!(allowed(
             &headers(Some("http://studio.local:8080"), "127.0.0.1:8765"),
             false,
-            &list
+            &list,
+            &[]
         ));
         assert!(!allowed(
             &headers(Some("http://studio.local:8081"), "127.0.0.1:8765"),
             false,
-            &list
+            &list,
+            &[]
         ));
         assert!(parse_origin("ftp://x").is_err());
         assert!(parse_origin("http://x/path").is_err());

@@ -6,6 +6,7 @@ use std::sync::Arc;
 use axum::extract::ws::{WebSocket, WebSocketUpgrade};
 use axum::extract::{FromRequestParts, Path, Query, Request, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{MethodRouter, get};
 use axum::{Extension, Json, Router};
@@ -19,6 +20,7 @@ use tracing::warn;
 
 use crate::config::Settings;
 use crate::files;
+use crate::host::Verdict;
 use crate::limits::ConnectionPermit;
 use crate::metrics::Role;
 use crate::session;
@@ -47,7 +49,41 @@ pub fn router(app: AppState) -> Router {
     if app.settings.legacy {
         router = router.route("/", get(legacy_or_index));
     }
-    router.fallback(web_root).with_state(app)
+    router
+        .fallback(web_root)
+        .layer(middleware::from_fn_with_state(app.clone(), check_host))
+        .with_state(app)
+}
+
+/// Every route, websockets included, answers only to this relay's own names (see `host.rs`).
+async fn check_host(
+    State(app): State<AppState>,
+    Extension(conn): Extension<ConnectionInfo>,
+    request: Request,
+    next: Next,
+) -> Response {
+    match app
+        .hosts
+        .check(request.uri(), request.headers(), conn.local.ip())
+    {
+        Verdict::Serve => next.run(request).await,
+        Verdict::Refuse { host, log } => {
+            if log {
+                warn!(
+                    "refused a request for host {host:?} from {} (a DNS rebinding attempt, or \
+                     a name of this machine: then start the relay with --allow-host {host}); \
+                     further refusals of it are only counted",
+                    conn.peer
+                );
+            }
+            refused(
+                &app,
+                StatusCode::MISDIRECTED_REQUEST,
+                "host",
+                "this relay does not answer to that host name (see kamen-relay --allow-host)",
+            )
+        }
+    }
 }
 
 #[derive(Debug, Deserialize)]
@@ -66,13 +102,16 @@ fn valid_session(id: &str) -> bool {
             .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
 
-/// The token from `Authorization: Bearer …`, else from `?token=`.
+/// The token from `Authorization: Bearer …` (the scheme in any case, RFC 7235), else from
+/// `?token=`.
 fn presented_token<'a>(headers: &'a HeaderMap, query: &'a WsQuery) -> Option<&'a str> {
     headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-        .map(str::trim)
+        .and_then(|v| {
+            let (scheme, token) = v.trim_start().split_once(' ')?;
+            scheme.eq_ignore_ascii_case("bearer").then(|| token.trim())
+        })
         .or(query.token.as_deref())
 }
 
@@ -93,7 +132,13 @@ fn refused(app: &AppState, status: StatusCode, reason: &'static str, message: &s
 
 /// Checks shared by both websocket endpoints: the page's origin and the channel name.
 fn check_websocket(app: &AppState, headers: &HeaderMap, channel: &str) -> Result<(), Response> {
-    if !crate::origin::allowed(headers, app.tls(), &app.settings.allow_origins) {
+    let settings = &app.settings;
+    if !crate::origin::allowed(
+        headers,
+        app.tls(),
+        &settings.allow_origins,
+        &settings.allow_hosts,
+    ) {
         let origin = headers
             .get(header::ORIGIN)
             .and_then(|o| o.to_str().ok())
@@ -368,6 +413,26 @@ mod tests {
         assert_eq!(presented_token(&headers, &query(Some("q"))), Some("q"));
         headers.insert(header::AUTHORIZATION, HeaderValue::from_static("Bearer h"));
         assert_eq!(presented_token(&headers, &query(Some("q"))), Some("h"));
+        for scheme in ["bearer", "BEARER", "bEaReR"] {
+            let value = HeaderValue::from_str(&format!("{scheme}   t2 ")).unwrap();
+            headers.insert(header::AUTHORIZATION, value);
+            assert_eq!(
+                presented_token(&headers, &query(None)),
+                Some("t2"),
+                "{scheme}"
+            );
+        }
+        // Another scheme is no bearer token: the query's counts (if any).
+        headers.insert(
+            header::AUTHORIZATION,
+            HeaderValue::from_static("Basic dTpw"),
+        );
+        assert_eq!(presented_token(&headers, &query(Some("q"))), Some("q"));
+        headers.insert(
+            header::AUTHORIZATION,
+            HeaderValue::from_static("Bearertoken"),
+        );
+        assert_eq!(presented_token(&headers, &query(None)), None);
         assert!(token_matches(Some("secret"), "secret"));
         for wrong in [
             None,

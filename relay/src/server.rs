@@ -231,7 +231,14 @@ async fn accept_loop(
             }
         };
         let _ = stream.set_nodelay(true);
-        let info = ConnectionInfo { peer, permit };
+        let Ok(local) = stream.local_addr() else {
+            continue;
+        };
+        let info = ConnectionInfo {
+            peer,
+            local,
+            permit,
+        };
         let (tls, router, app2) = (tls.clone(), router.clone(), app.clone());
         app.tasks.spawn(async move {
             let handshake = app2.settings.limits.handshake_timeout;

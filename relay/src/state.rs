@@ -10,6 +10,7 @@ use tokio_util::task::TaskTracker;
 
 use crate::channels::{Channels, Relayed};
 use crate::config::Settings;
+use crate::host::HostGuard;
 use crate::limits::{ConnectionLimiter, ConnectionPermit};
 use crate::metrics::Metrics;
 
@@ -19,6 +20,7 @@ pub struct AppState {
     pub channels: Arc<Channels>,
     pub metrics: Arc<Metrics>,
     pub limiter: Arc<ConnectionLimiter>,
+    pub hosts: Arc<HostGuard>,
     /// Cancelled on SIGINT/SIGTERM: every session closes with 1001.
     pub shutdown: CancellationToken,
     /// Every connection and websocket task, so shutdown can wait for their close handshakes.
@@ -35,6 +37,7 @@ impl AppState {
         AppState {
             channels: crate::channels::Channels::new(limits.subscriber_queue, metrics.clone()),
             limiter: ConnectionLimiter::new(limits.max_connections, limits.max_connections_per_ip),
+            hosts: Arc::new(HostGuard::new(settings.bind, settings.allow_hosts.clone())),
             legacy: broadcast::channel(limits.subscriber_queue).0,
             metrics,
             shutdown: CancellationToken::new(),
@@ -54,5 +57,7 @@ impl AppState {
 #[derive(Clone)]
 pub struct ConnectionInfo {
     pub peer: SocketAddr,
+    /// The address the connection arrived on (for the `Host` rule).
+    pub local: SocketAddr,
     pub permit: Arc<ConnectionPermit>,
 }

@@ -78,16 +78,18 @@ async fn publishing_needs_the_token() {
         .await,
         4.0
     );
-    // The right token works both ways.
-    let bearer = format!("Bearer {TOKEN}");
-    let ws = connect_with(&base, &[("authorization", &bearer)])
-        .await
-        .unwrap();
-    drop(ws);
-    wait_until("the first publisher to leave", || async {
-        metric(&relay, "kamen_relay_connections{role=\"publisher\"}").await == 0.0
-    })
-    .await;
+    // The right token works both ways, the scheme in any case (RFC 7235).
+    for scheme in ["Bearer", "bearer", "BEARER"] {
+        let bearer = format!("{scheme} {TOKEN}");
+        let ws = connect_with(&base, &[("authorization", &bearer)])
+            .await
+            .unwrap();
+        drop(ws);
+        wait_until("the publisher to leave", || async {
+            metric(&relay, "kamen_relay_connections{role=\"publisher\"}").await == 0.0
+        })
+        .await;
+    }
     connect(&format!("{base}?token={TOKEN}")).await.unwrap();
     relay.shutdown().await;
 }
@@ -258,6 +260,42 @@ async fn invalid_messages_are_refused_counted_and_never_forwarded() {
             1003,
             "binary",
         ),
+        // The wire format's promises, to the letter: one value per key at any depth, unknown
+        // fields bounded like known ones, no `type` that would pass for a control message.
+        (
+            "duplicate_key",
+            Message::text(valid.replace("\"open\":0.7", "\"open\":5,\"open\":0.7")),
+            1007,
+            "duplicate key `mouth.open`",
+        ),
+        (
+            "range",
+            Message::text(valid.replacen(
+                '{',
+                &format!("{{\"note\":\"{}\\u0007\",", "x".repeat(5000)),
+                1,
+            )),
+            1007,
+            "`note`: 5001 bytes",
+        ),
+        (
+            "range",
+            Message::text(valid.replacen('{', "{\"note\":\"bell\\u0007\",", 1)),
+            1007,
+            "control characters",
+        ),
+        (
+            "reserved_type",
+            Message::text(valid.replacen('{', "{\"type\":\"publisher_gone\",", 1)),
+            1008,
+            "top-level `type`",
+        ),
+        (
+            "structure",
+            Message::text(valid.replacen('{', "{\"deep\":[[[[[[[[[1]]]]]]]]],", 1)),
+            1007,
+            "nested deeper",
+        ),
     ];
     let (mut sub, _) = subscriber(&relay, "bad").await;
     for (reason, message, code, says) in cases {
@@ -281,14 +319,17 @@ async fn invalid_messages_are_refused_counted_and_never_forwarded() {
         ("json", 2.0),
         ("schema", 1.0),
         ("version", 1.0),
-        ("range", 2.0),
+        ("range", 4.0),
         ("binary", 1.0),
+        ("duplicate_key", 1.0),
+        ("reserved_type", 1.0),
+        ("structure", 1.0),
     ] {
         assert_eq!(metric(&relay, &rejected(reason)).await, n, "{reason}");
     }
     assert_eq!(
         metric(&relay, "kamen_relay_messages_in_total{role=\"publisher\"}").await,
-        8.0
+        13.0
     );
     relay.shutdown().await;
 }
@@ -521,16 +562,17 @@ async fn websockets_from_other_origins_are_refused() {
             403
         );
     }
-    // A name rebound to 127.0.0.1 is refused even when Host agrees with Origin.
+    // A name rebound to 127.0.0.1 is refused even when Host agrees with Origin (by the Host
+    // rule, before the origin is looked at).
     let rebound = [
         ("origin", "http://evil.example:1"),
         ("host", "evil.example:1"),
     ];
-    assert_eq!(refused_status(connect_with(&sub, &rebound).await), 403);
-    assert_eq!(
-        metric(&relay, "kamen_relay_rejected_total{reason=\"origin\"}").await,
-        7.0
-    );
+    assert_eq!(refused_status(connect_with(&sub, &rebound).await), 421);
+    for (reason, n) in [("origin", 6.0), ("host", 1.0)] {
+        let sample = format!("kamen_relay_rejected_total{{reason=\"{reason}\"}}");
+        assert_eq!(metric(&relay, &sample).await, n, "{reason}");
+    }
     // The relay's own page, a listed origin and programs without Origin are accepted.
     connect_with(&sub, &[("origin", &format!("http://{addr}"))])
         .await
@@ -905,5 +947,93 @@ async fn tls_serves_wss_and_https() {
             .await
             .is_err()
     );
+    relay.shutdown().await;
+}
+
+#[tokio::test]
+async fn every_route_answers_only_to_its_own_names() {
+    let web = scratch_dir("host-web");
+    std::fs::write(web.join("index.html"), "<!doctype html>").unwrap();
+    let avatars = scratch_dir("host-avatars");
+    std::fs::write(avatars.join("paid.vrm"), b"vrm").unwrap();
+    let relay = start(&[
+        "--legacy",
+        "--web-root",
+        web.to_str().unwrap(),
+        "--avatars",
+        avatars.to_str().unwrap(),
+        "--allow-host",
+        "studio.local",
+        "--allow-origin",
+        "http://obs.example:8080",
+    ])
+    .await;
+    let addr = relay.local_addr();
+    let routes = [
+        "/",
+        "/index.html",
+        "/api/avatars",
+        "/avatars/paid.vrm",
+        "/api/backgrounds",
+        "/configs/kamen.json",
+        "/healthz",
+        "/metrics",
+        "/ws/sub/c",
+    ];
+    // DNS rebinding: a page whose name now resolves to 127.0.0.1 reads nothing.
+    let port = addr.port();
+    let foreign = [
+        format!("evil.example:{port}"),
+        "evil.example".into(),
+        "192.0.2.1".into(),
+    ];
+    for host in &foreign {
+        for route in routes {
+            let (status, body) = http_get_as(addr, route, host).await;
+            assert_eq!(status, 421, "{host} {route}");
+            assert!(String::from_utf8_lossy(&body).contains("--allow-host"));
+        }
+    }
+    // Websockets too, the checked ones and the legacy one.
+    for path in [
+        "/ws/sub/c".to_owned(),
+        format!("/ws/pub/c?token={TOKEN}"),
+        "/".into(),
+    ] {
+        let url = ws_url(addr, &path);
+        let refused = connect_with(&url, &[("host", "evil.example")]).await;
+        assert_eq!(refused_status(refused), 421, "{path}");
+    }
+    let refusals = (foreign.len() * routes.len() + 3) as f64;
+    assert_eq!(
+        metric(&relay, "kamen_relay_rejected_total{reason=\"host\"}").await,
+        refusals
+    );
+    // Loopback names and addresses, and the configured ones, are served.
+    for host in [
+        addr.to_string(),
+        format!("localhost:{port}"),
+        format!("[::1]:{port}"),
+        "127.0.0.2".into(),
+        format!("STUDIO.local:{port}"),
+        "obs.example".into(),
+    ] {
+        let (status, body) = http_get_as(addr, "/avatars/paid.vrm", &host).await;
+        assert_eq!(
+            (status, body.as_slice()),
+            (200, b"vrm".as_slice()),
+            "{host}"
+        );
+        let (status, _) = http_get_as(addr, "/api/avatars", &host).await;
+        assert_eq!(status, 200, "{host}");
+    }
+    // A page served under an allowed name may open websockets from that name.
+    let sub = ws_url(addr, "/ws/sub/c");
+    let studio = format!("studio.local:{port}");
+    let page = format!("http://studio.local:{port}");
+    let mut ws = connect_with(&sub, &[("host", &studio), ("origin", &page)])
+        .await
+        .unwrap();
+    assert!(next_text(&mut ws).await.contains("welcome"));
     relay.shutdown().await;
 }

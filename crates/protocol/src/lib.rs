@@ -19,10 +19,14 @@
 //! to the neutral position, in the same frame. Gaze `x` > 0 looks towards the subject's left,
 //! `y` > 0 up. `blink_*` is 1 when the eye is closed.
 
+mod check;
+
 use std::collections::BTreeMap;
 use std::f32::consts::PI;
 
 use serde::{Deserialize, Serialize};
+
+pub use check::{MAX_DEPTH, MAX_ENTRIES};
 
 /// The wire format version this crate speaks.
 pub const VERSION: u32 = 1;
@@ -248,6 +252,17 @@ pub enum ProtocolError {
     Json(serde_json::Error),
     #[error("does not match the schema: {0}")]
     Schema(serde_json::Error),
+    /// A key repeated in one object (at any depth): parsers disagree on which value counts.
+    #[error("duplicate key `{0}`")]
+    DuplicateKey(String),
+    /// A frame with a top-level `type`, which only the relay's control messages carry.
+    #[error(
+        "a frame must not have a top-level `type`: it is reserved for the relay's control messages"
+    )]
+    ReservedType,
+    /// Nested deeper than [`MAX_DEPTH`] or more than [`MAX_ENTRIES`] entries in one place.
+    #[error("too complex: {0}")]
+    TooComplex(ValidationError),
     #[error("{0}")]
     Invalid(#[from] ValidationError),
 }
@@ -257,22 +272,39 @@ impl ProtocolError {
     /// a frame, 1008 (policy) for size and version.
     pub fn close_code(&self) -> u16 {
         match self {
-            ProtocolError::TooLarge(_) => 1008,
+            ProtocolError::TooLarge(_) | ProtocolError::ReservedType => 1008,
             ProtocolError::Invalid(e) if e.field == "v" => 1008,
             _ => 1007,
         }
     }
 
-    /// Short label for metrics.
+    /// Short label for metrics; [`ProtocolError::REASONS`] lists them all.
     pub fn reason(&self) -> &'static str {
         match self {
             ProtocolError::TooLarge(_) => "too_large",
             ProtocolError::Json(_) => "json",
             ProtocolError::Schema(_) => "schema",
+            ProtocolError::DuplicateKey(_) => "duplicate_key",
+            ProtocolError::ReservedType => "reserved_type",
+            ProtocolError::TooComplex(_) => "structure",
             ProtocolError::Invalid(e) if e.field == "v" => "version",
             ProtocolError::Invalid(_) => "range",
         }
     }
+}
+
+impl ProtocolError {
+    /// Every [`ProtocolError::reason`], for metrics that list each series from the start.
+    pub const REASONS: [&'static str; 8] = [
+        "too_large",
+        "json",
+        "schema",
+        "duplicate_key",
+        "reserved_type",
+        "structure",
+        "version",
+        "range",
+    ];
 }
 
 impl From<serde_json::Error> for ProtocolError {
@@ -454,21 +486,40 @@ pub fn valid_channel_name(name: &str) -> bool {
             .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'))
 }
 
-/// Parses and validates a publisher's message: size, JSON, schema, version and ranges.
+/// Parses and validates a publisher's message: size, JSON, the rules of the whole message (no
+/// duplicate keys, bounded strings, numbers and nesting, no top-level `type`: see
+/// [`MAX_DEPTH`]), schema, version and ranges. What passes is safe to forward byte for byte.
 pub fn parse_frame(text: &str) -> Result<FaceFrame, ProtocolError> {
+    check_size(text)?;
+    let top = check::check(text)?;
+    frame_after_check(text, top)
+}
+
+fn check_size(text: &str) -> Result<(), ProtocolError> {
     if text.len() > MAX_MESSAGE_BYTES {
         return Err(ProtocolError::TooLarge(text.len()));
+    }
+    Ok(())
+}
+
+fn frame_after_check(text: &str, top: check::TopLevel) -> Result<FaceFrame, ProtocolError> {
+    if top.has_type {
+        return Err(ProtocolError::ReservedType);
     }
     let frame: FaceFrame = serde_json::from_str(text)?;
     frame.validate()?;
     Ok(frame)
 }
 
-/// Parses a thesis-format flat message (the ten [`Legacy`] values, all required).
+/// Parses a thesis-format flat message (the ten [`Legacy`] values, all required), under the same
+/// whole-message rules as [`parse_frame`].
 pub fn parse_thesis(text: &str) -> Result<Legacy, ProtocolError> {
-    if text.len() > MAX_MESSAGE_BYTES {
-        return Err(ProtocolError::TooLarge(text.len()));
-    }
+    check_size(text)?;
+    check::check(text)?;
+    thesis_after_check(text)
+}
+
+fn thesis_after_check(text: &str) -> Result<Legacy, ProtocolError> {
     let legacy: Legacy = serde_json::from_str(text)?;
     legacy.validate()?;
     Ok(legacy)
@@ -477,22 +528,14 @@ pub fn parse_thesis(text: &str) -> Result<Legacy, ProtocolError> {
 /// Parses anything a subscriber may receive: a frame (has `v`), a control message (has
 /// `type`) or a thesis message (neither).
 pub fn parse_incoming(text: &str) -> Result<Incoming, ProtocolError> {
-    #[derive(Deserialize)]
-    struct Probe {
-        v: Option<serde_json::Value>,
-        #[serde(rename = "type")]
-        kind: Option<serde_json::Value>,
-    }
-    if text.len() > MAX_MESSAGE_BYTES {
-        return Err(ProtocolError::TooLarge(text.len()));
-    }
-    let probe: Probe = serde_json::from_str(text)?;
-    if probe.v.is_some() {
-        parse_frame(text).map(|f| Incoming::Frame(Box::new(f)))
-    } else if probe.kind.is_some() {
+    check_size(text)?;
+    let top = check::check(text)?;
+    if top.has_version {
+        frame_after_check(text, top).map(|f| Incoming::Frame(Box::new(f)))
+    } else if top.has_type {
         Ok(Incoming::Control(serde_json::from_str(text)?))
     } else {
-        parse_thesis(text).map(Incoming::Thesis)
+        thesis_after_check(text).map(Incoming::Thesis)
     }
 }
 

@@ -1,8 +1,9 @@
 //! Round-trip and rejection tests on hand-written JSON.
 
 use kamen_protocol::{
-    ARKIT_BLENDSHAPES, Control, FaceFrame, Incoming, MAX_MESSAGE_BYTES, MAX_NAME_LEN,
-    ProtocolError, RecordedFrame, parse_frame, parse_incoming, parse_thesis, valid_channel_name,
+    ARKIT_BLENDSHAPES, Control, FaceFrame, Incoming, MAX_DEPTH, MAX_ENTRIES, MAX_MESSAGE_BYTES,
+    MAX_NAME_LEN, ProtocolError, RecordedFrame, parse_frame, parse_incoming, parse_thesis,
+    valid_channel_name,
 };
 
 const FULL: &str = r#"{
@@ -149,7 +150,12 @@ fn oversized_strings_and_messages_are_rejected() {
     let text = with(&["shapes"], serde_json::from_str(&long_name).unwrap());
     assert!(rejected_field(&text).starts_with("shapes."));
     let many: serde_json::Map<_, _> = (0..129).map(|i| (format!("s{i}"), 0.5.into())).collect();
-    assert_eq!(rejected_field(&with(&["shapes"], many.into())), "shapes");
+    let err = parse_frame(&with(&["shapes"], many.into())).unwrap_err();
+    assert!(
+        matches!(&err, ProtocolError::TooComplex(e) if e.field == "shapes"),
+        "{err}"
+    );
+    assert_eq!((err.reason(), err.close_code()), ("structure", 1007));
     let huge = with(&["padding"], "p".repeat(MAX_MESSAGE_BYTES).into());
     let err = parse_frame(&huge).unwrap_err();
     assert!(matches!(err, ProtocolError::TooLarge(n) if n > MAX_MESSAGE_BYTES));
@@ -249,4 +255,145 @@ fn a_frame_with_every_arkit_blendshape_is_valid() {
         .collect();
     let text = frame.to_json();
     assert_eq!(parse_frame(&text).unwrap().shapes.len(), 52);
+}
+
+#[test]
+fn duplicate_keys_are_rejected_at_any_depth() {
+    let compact = with(&["v"], 1.into());
+    for (text, field) in [
+        // The issue's case: a first-value parser would read 5.
+        (
+            compact.replace("\"jawOpen\":0.5", "\"jawOpen\":5,\"jawOpen\":0.5"),
+            "shapes.jawOpen",
+        ),
+        (
+            compact.replace("\"seq\":42", "\"seq\":42,\"seq\":43"),
+            "seq",
+        ),
+        (
+            compact.replace("\"yaw\":0.1", "\"yaw\":0.1,\"yaw\":0.1"),
+            "head.yaw",
+        ),
+        (
+            compact.replacen('{', "{\"extra\":[{\"k\":1,\"k\":2}],", 1),
+            "extra[0].k",
+        ),
+        // The same key spelled with an escape is the same key.
+        (
+            compact.replace("\"source\"", "\"sou\\u0072ce\":\"x\",\"source\""),
+            "source",
+        ),
+    ] {
+        match parse_frame(&text) {
+            Err(ProtocolError::DuplicateKey(f)) => assert_eq!(f, field, "{text}"),
+            other => panic!("{text}: {other:?}"),
+        }
+    }
+    let err =
+        parse_frame(&compact.replace("\"face\":true", "\"face\":true,\"face\":false")).unwrap_err();
+    assert_eq!(err.to_string(), "duplicate key `face`");
+    assert_eq!((err.reason(), err.close_code()), ("duplicate_key", 1007));
+    // Thesis messages follow the same rule.
+    assert!(matches!(
+        parse_thesis(r#"{"gap":0.1,"gap":0.2}"#),
+        Err(ProtocolError::DuplicateKey(_))
+    ));
+}
+
+#[test]
+fn unknown_fields_are_bounded_like_known_ones() {
+    // Accepted within the limits, wherever they are.
+    let fine = with(
+        &["extra"],
+        serde_json::json!({"note": "x".repeat(64), "n": [1, -2.5, null, true], "deep": {"a": {"b": 1}}}),
+    );
+    parse_frame(&fine).unwrap();
+    for (value, field, says) in [
+        (serde_json::json!("x".repeat(5000)), "extra", "5000 bytes"),
+        (
+            serde_json::json!({"note": "a\u{1}b"}),
+            "extra.note",
+            "control characters",
+        ),
+        (
+            serde_json::json!([0, 1e300]),
+            "extra[1]",
+            "not a finite number",
+        ),
+        (
+            serde_json::json!({"k\u{7f}": 1}),
+            "extra.k\\u{7f}…",
+            "control characters",
+        ),
+        (
+            serde_json::json!({"k".repeat(65): 1}),
+            "extra.kkkkkkkkkkkkkkkk…",
+            "65 bytes",
+        ),
+    ] {
+        let err = parse_frame(&with(&["extra"], value)).unwrap_err();
+        match &err {
+            ProtocolError::Invalid(e) => {
+                assert_eq!(e.field, field);
+                assert!(e.problem.contains(says), "{err}");
+            }
+            other => panic!("{field}: {other:?}"),
+        }
+        assert_eq!(err.reason(), "range");
+    }
+    // Depth and entry counts are bounded.
+    let mut deep = serde_json::json!(1);
+    for _ in 0..MAX_DEPTH {
+        deep = serde_json::json!([deep]);
+    }
+    let err = parse_frame(&with(&["extra"], deep)).unwrap_err();
+    assert!(matches!(&err, ProtocolError::TooComplex(_)), "{err}");
+    assert!(
+        err.to_string().contains("nested deeper than 8 levels"),
+        "{err}"
+    );
+    let long = serde_json::json!(vec![0; MAX_ENTRIES + 1]);
+    let err = parse_frame(&with(&["extra"], long)).unwrap_err();
+    assert!(
+        matches!(&err, ProtocolError::TooComplex(e) if e.field == "extra"),
+        "{err}"
+    );
+    parse_frame(&with(&["extra"], serde_json::json!(vec![0; MAX_ENTRIES]))).unwrap();
+}
+
+#[test]
+fn a_frame_must_not_carry_a_top_level_type() {
+    let err = parse_frame(&with(&["type"], "publisher_gone".into())).unwrap_err();
+    assert!(matches!(err, ProtocolError::ReservedType), "{err}");
+    assert_eq!((err.reason(), err.close_code()), ("reserved_type", 1008));
+    // Even `null`, and also as seen by a subscriber.
+    assert!(parse_frame(&with(&["type"], serde_json::Value::Null)).is_err());
+    assert!(matches!(
+        parse_incoming(&with(&["type"], "welcome".into())),
+        Err(ProtocolError::ReservedType)
+    ));
+    // Deeper down `type` is an ordinary unknown field.
+    parse_frame(&with(&["extra"], serde_json::json!({"type": "x"}))).unwrap();
+}
+
+#[test]
+fn every_reason_is_listed() {
+    let errors = [
+        parse_frame(&"x".repeat(MAX_MESSAGE_BYTES + 1)),
+        parse_frame("{"),
+        parse_frame("[]"),
+        parse_frame(r#"{"a":1,"a":1}"#),
+        parse_frame(&with(&["type"], 1.into())),
+        parse_frame(&with(
+            &["extra"],
+            serde_json::json!(vec![0; MAX_ENTRIES + 1]),
+        )),
+        parse_frame(&with(&["v"], 3.into())),
+        parse_frame(&with(&["eyes", "blink_l"], 3.into())),
+    ];
+    let reasons: Vec<&str> = errors
+        .iter()
+        .map(|e| e.as_ref().unwrap_err().reason())
+        .collect();
+    assert_eq!(reasons, ProtocolError::REASONS);
 }

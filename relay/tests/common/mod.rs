@@ -236,8 +236,19 @@ pub async fn http_get(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
 
 /// A plain HTTP/1.1 GET; `None` when the connection closes without a response.
 pub async fn try_http_get(addr: SocketAddr, path: &str) -> Option<(u16, Vec<u8>)> {
+    try_http_get_as(addr, path, &addr.to_string()).await
+}
+
+/// A plain HTTP/1.1 GET naming `host` in its `Host` header.
+pub async fn http_get_as(addr: SocketAddr, path: &str, host: &str) -> (u16, Vec<u8>) {
+    try_http_get_as(addr, path, host)
+        .await
+        .expect("an HTTP response")
+}
+
+async fn try_http_get_as(addr: SocketAddr, path: &str, host: &str) -> Option<(u16, Vec<u8>)> {
     let mut stream = TcpStream::connect(addr).await.ok()?;
-    let request = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+    let request = format!("GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n");
     stream.write_all(request.as_bytes()).await.ok()?;
     let mut response = Vec::new();
     tokio::time::timeout(WAIT, stream.read_to_end(&mut response))
