@@ -1,4 +1,6 @@
-//! Channels: one publisher, many subscribers, the latest frame for late joiners.
+//! Channels: one publisher, many subscribers, the latest frame for late joiners. In a cluster
+//! (`--nats`) the publisher may be on another relay: its frames and presence then come from the
+//! channel's link (`cluster::link`), and are handed to subscribers the same way.
 //!
 //! Each channel has one `tokio::sync::broadcast` ring of `queue` messages shared by all its
 //! subscribers: a message is stored once however many subscribers there are, and a subscriber that
@@ -48,6 +50,8 @@ pub struct Channel {
 struct ChannelState {
     latest: Option<Utf8Bytes>,
     publisher: Option<PublisherSlot>,
+    /// The id of the channel's publisher on another relay, if any (and none here).
+    remote: Option<Arc<str>>,
     subscribers: usize,
     next_publisher_id: u64,
 }
@@ -80,8 +84,6 @@ pub struct Subscriber {
     pub rx: broadcast::Receiver<Relayed>,
     /// The channel's latest frame at the moment of subscribing (before anything in `rx`).
     pub latest: Option<Utf8Bytes>,
-    /// Whether the channel had a publisher at that moment.
-    pub publisher: bool,
 }
 
 impl Channels {
@@ -114,10 +116,24 @@ impl Channels {
         let mut state = channel.state.lock().expect("channel lock");
         let result = f(&channel, &mut state);
         self.metrics
-            .set_channel(&channel.name, state.publisher.is_some(), state.subscribers);
+            .set_channel(&channel.name, state.has_publisher(), state.subscribers);
         drop(state);
         drop(map);
         (channel, result)
+    }
+
+    /// Whether [`Channels::publish`] would take the slot now (nothing is changed): checked
+    /// before asking the cluster for the channel's lease.
+    pub fn may_publish(&self, name: &str, session: Option<&str>, force: bool) -> Result<(), Busy> {
+        let map = self.map.lock().expect("channels lock");
+        let Some(channel) = map.get(name) else {
+            return Ok(());
+        };
+        let state = channel.state.lock().expect("channel lock");
+        match &state.publisher {
+            Some(current) if !current.yields_to(session, force) => Err(Busy),
+            _ => Ok(()),
+        }
     }
 
     /// Takes the publisher slot of `name`. An existing publisher is replaced when it connected
@@ -133,11 +149,10 @@ impl Channels {
     ) -> Result<Publisher, Busy> {
         let (channel, claimed) = self.with_channel(name, |channel, state| {
             if let Some(current) = &state.publisher {
-                let same_session = session.is_some() && current.session.as_deref() == session;
-                if !(current.replaceable || force || same_session) {
+                if !current.yields_to(session, force) {
                     return Err(Busy);
                 }
-                if same_session {
+                if session.is_some() && current.session.as_deref() == session {
                     info!(
                         "publisher on channel {name:?} reconnected: closing its stale connection"
                     );
@@ -146,6 +161,8 @@ impl Channels {
             }
             state.next_publisher_id += 1;
             let id = state.next_publisher_id;
+            // This relay holds the channel now (in a cluster: its lease).
+            state.remote = None;
             let evicted = CancellationToken::new();
             state.publisher = Some(PublisherSlot {
                 id,
@@ -173,20 +190,15 @@ impl Channels {
     pub fn subscribe(self: &Arc<Self>, name: &str) -> Subscriber {
         // Subscribing under the lock that `Publisher::send` holds makes `latest` and `rx`
         // consistent: no frame is missed or seen twice.
-        let (channel, (rx, latest, publisher)) = self.with_channel(name, |channel, state| {
+        let (channel, (rx, latest)) = self.with_channel(name, |channel, state| {
             state.subscribers += 1;
-            (
-                channel.tx.subscribe(),
-                state.latest.clone(),
-                state.publisher.is_some(),
-            )
+            (channel.tx.subscribe(), state.latest.clone())
         });
         Subscriber {
             channels: self.clone(),
             channel,
             rx,
             latest,
-            publisher,
         }
     }
 
@@ -205,19 +217,58 @@ impl Channels {
         }
     }
 
-    /// Name, publisher present, subscriber count of every channel, sorted by name.
-    pub fn snapshot(&self) -> Vec<(String, bool, usize)> {
+    /// Every channel, sorted by name.
+    pub fn snapshot(&self) -> Vec<ChannelSummary> {
         let map = self.map.lock().expect("channels lock");
         let mut all: Vec<_> = map
             .values()
             .map(|c| {
                 let state = c.state.lock().expect("channel lock");
-                (c.name.clone(), state.publisher.is_some(), state.subscribers)
+                ChannelSummary {
+                    name: c.name.clone(),
+                    publisher: state.has_publisher(),
+                    remote_publisher: state.remote.is_some(),
+                    subscribers: state.subscribers,
+                }
             })
             .collect();
-        all.sort();
+        all.sort_by(|a, b| a.name.cmp(&b.name));
         all
     }
+}
+
+/// What `/healthz` says about a channel.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct ChannelSummary {
+    pub name: String,
+    pub publisher: bool,
+    /// The publisher is connected to another relay of the cluster.
+    pub remote_publisher: bool,
+    pub subscribers: usize,
+}
+
+impl ChannelState {
+    fn has_publisher(&self) -> bool {
+        self.publisher.is_some() || self.remote.is_some()
+    }
+}
+
+impl PublisherSlot {
+    fn yields_to(&self, session: Option<&str>, force: bool) -> bool {
+        may_replace(self.replaceable, self.session.as_deref(), session, force)
+    }
+}
+
+/// The takeover rule, on one relay and across a cluster: a publisher is replaced when it
+/// allowed it (`?takeover=1`), the newcomer's relay forces it (`--allow-takeover`), or the
+/// newcomer presents its session (the same tracker back after a network drop).
+pub fn may_replace(
+    replaceable: bool,
+    holder_session: Option<&str>,
+    newcomer_session: Option<&str>,
+    force: bool,
+) -> bool {
+    replaceable || force || (newcomer_session.is_some() && holder_session == newcomer_session)
 }
 
 impl Channel {
@@ -225,8 +276,66 @@ impl Channel {
         &self.name
     }
 
+    /// Whether the channel has a publisher, here or on another relay.
     pub fn has_publisher(&self) -> bool {
+        self.state.lock().expect("channel lock").has_publisher()
+    }
+
+    pub fn latest(&self) -> Option<Utf8Bytes> {
+        self.state.lock().expect("channel lock").latest.clone()
+    }
+
+    /// The id of the channel's publisher on another relay.
+    pub fn remote_publisher(&self) -> Option<Arc<str>> {
+        self.state.lock().expect("channel lock").remote.clone()
+    }
+
+    /// Whether a publisher is connected to this relay.
+    pub fn has_local_publisher(&self) -> bool {
         self.state.lock().expect("channel lock").publisher.is_some()
+    }
+
+    /// A frame of the channel's publisher on another relay: the latest frame, and to every
+    /// subscriber. Refused (false) while a publisher is connected here: it holds the channel
+    /// until the cluster's lease says otherwise.
+    pub fn remote_frame(&self, text: Utf8Bytes) -> bool {
+        let mut state = self.state.lock().expect("channel lock");
+        if state.publisher.is_some() {
+            return false;
+        }
+        state.latest = Some(text.clone());
+        let _ = self.tx.send(Relayed {
+            text,
+            control: None,
+        });
+        true
+    }
+
+    /// Records which publisher on another relay holds the channel (`None`: none does) and tells
+    /// subscribers when that changes whether the channel has a publisher.
+    pub fn set_remote_publisher(&self, id: Option<Arc<str>>, metrics: &Metrics) {
+        let mut state = self.state.lock().expect("channel lock");
+        if state.remote == id {
+            return;
+        }
+        let had = state.has_publisher();
+        state.remote = id;
+        if state.publisher.is_none() {
+            let name = self.name.clone();
+            if state.remote.is_some() {
+                // Also after a takeover between relays: subscribers skip a repeated "back".
+                self.send_control(
+                    Control::PublisherBack { channel: name },
+                    PublisherPresence::Back,
+                );
+            } else if had {
+                self.send_control(
+                    Control::PublisherGone { channel: name },
+                    PublisherPresence::Gone,
+                );
+            }
+        }
+        metrics.set_channel(&self.name, state.has_publisher(), state.subscribers);
     }
 
     fn send_control(&self, control: Control, presence: PublisherPresence) {
@@ -268,18 +377,23 @@ impl Publisher {
 impl Drop for Publisher {
     fn drop(&mut self) {
         let mut state = self.channel.state.lock().expect("channel lock");
-        // After a takeover the slot belongs to the new publisher.
+        // After a takeover the slot belongs to the new publisher (here, or on another relay:
+        // then subscribers still have a publisher).
         if self.owns(&state) {
             state.publisher = None;
-            self.channel.send_control(
-                Control::PublisherGone {
-                    channel: self.channel.name.clone(),
-                },
-                PublisherPresence::Gone,
+            if state.remote.is_none() {
+                self.channel.send_control(
+                    Control::PublisherGone {
+                        channel: self.channel.name.clone(),
+                    },
+                    PublisherPresence::Gone,
+                );
+            }
+            self.channels.metrics.set_channel(
+                &self.channel.name,
+                state.has_publisher(),
+                state.subscribers,
             );
-            self.channels
-                .metrics
-                .set_channel(&self.channel.name, false, state.subscribers);
         }
         drop(state);
         self.channels.remove_if_unused(&self.channel);
@@ -292,7 +406,7 @@ impl Drop for Subscriber {
         state.subscribers -= 1;
         self.channels.metrics.set_channel(
             &self.channel.name,
-            state.publisher.is_some(),
+            state.has_publisher(),
             state.subscribers,
         );
         drop(state);
@@ -364,13 +478,49 @@ mod tests {
         publisher.send("2".into());
         let mut sub = ch.subscribe("c");
         assert_eq!(sub.latest.as_ref().map(|t| t.as_str()), Some("2"));
-        assert!(sub.publisher);
+        assert!(sub.channel.has_publisher());
         publisher.send("3".into());
         drop(publisher);
         assert_eq!(sub.rx.try_recv().unwrap().text.as_str(), "3");
         let gone = sub.rx.try_recv().unwrap();
         assert_eq!(gone.control, Some(PublisherPresence::Gone));
         assert!(gone.text.as_str().contains("publisher_gone"));
-        assert_eq!(ch.snapshot(), [("c".to_owned(), false, 1)]);
+        let summary = ChannelSummary {
+            name: "c".into(),
+            publisher: false,
+            remote_publisher: false,
+            subscribers: 1,
+        };
+        assert_eq!(ch.snapshot(), [summary]);
+    }
+
+    #[test]
+    fn a_publisher_on_another_relay_feeds_subscribers_until_one_connects_here() {
+        let ch = Channels::new(16, Arc::new(Metrics::default()));
+        let metrics = Metrics::default();
+        let mut sub = ch.subscribe("c");
+        let channel = sub.channel.clone();
+        channel.set_remote_publisher(Some("r2-1".into()), &metrics);
+        assert!(channel.has_publisher() && !channel.has_local_publisher());
+        assert!(channel.remote_frame("1".into()));
+        // A takeover on the other side says "back" again; the same id says nothing.
+        channel.set_remote_publisher(Some("r3-1".into()), &metrics);
+        channel.set_remote_publisher(Some("r3-1".into()), &metrics);
+        // A publisher here (it took the lease): remote frames no longer pass.
+        let local = ch.publish("c", None, false, false).unwrap();
+        assert!(channel.remote_publisher().is_none());
+        assert!(!channel.remote_frame("stale".into()));
+        assert!(local.send("2".into()));
+        // It is replaced from another relay: leaving, it does not say "gone".
+        channel.set_remote_publisher(Some("r2-2".into()), &metrics);
+        drop(local);
+        assert!(channel.remote_frame("3".into()));
+        channel.set_remote_publisher(None, &metrics);
+        let seen: Vec<String> = std::iter::from_fn(|| sub.rx.try_recv().ok())
+            .map(|m| m.text.to_string())
+            .map(|t| t.replace("{\"type\":\"publisher_", "").replace(",\"channel\":\"c\"}", ""))
+            .collect();
+        assert_eq!(seen, ["back\"", "1", "back\"", "back\"", "2", "3", "gone\""]);
+        assert_eq!(channel.latest().as_deref(), Some("3"));
     }
 }

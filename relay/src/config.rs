@@ -106,6 +106,53 @@ pub struct Args {
     /// A subscriber that accepts no data for this long (its socket stays full) is closed.
     #[arg(long, default_value = "5s", value_parser = humantime::parse_duration, value_name = "DURATION")]
     pub slow_subscriber_timeout: Duration,
+    #[command(flatten)]
+    pub nats: NatsArgs,
+}
+
+/// Joining other relays through NATS (see the README's deployment section).
+#[derive(Debug, Clone, clap::Args)]
+pub struct NatsArgs {
+    /// Join a cluster of relays through these NATS servers (nats:// or tls://, comma-separated);
+    /// without it the relay runs alone.
+    #[arg(
+        long = "nats",
+        env = "KAMEN_NATS",
+        value_delimiter = ',',
+        value_name = "URL[,URL…]"
+    )]
+    pub urls: Vec<String>,
+    /// NATS credentials file (JWT and NKey seed, as `nsc` writes it).
+    #[arg(long = "nats-creds", value_name = "FILE", requires = "urls")]
+    pub creds: Option<PathBuf>,
+    /// NATS token (a server started with --auth).
+    #[arg(
+        long = "nats-token",
+        env = "KAMEN_NATS_TOKEN",
+        hide_env_values = true,
+        value_name = "T",
+        requires = "urls"
+    )]
+    pub token: Option<String>,
+    /// Also trust the CA certificate(s) in this PEM file for tls:// servers.
+    #[arg(long = "nats-ca", value_name = "FILE", requires = "urls")]
+    pub ca: Option<PathBuf>,
+    /// Client certificate (PEM) for servers that verify clients (with --nats-key).
+    #[arg(long = "nats-cert", value_name = "FILE", requires_all = ["urls", "key"])]
+    pub cert: Option<PathBuf>,
+    /// Private key (PEM) of --nats-cert.
+    #[arg(long = "nats-key", value_name = "FILE", requires = "cert")]
+    pub key: Option<PathBuf>,
+    /// Start even when NATS cannot be reached (serve alone, join once it can).
+    #[arg(long = "nats-optional", requires = "urls")]
+    pub optional: bool,
+    /// How long a publisher's lease outlives its relay: a killed relay's channels are free
+    /// after this. Every relay of a cluster uses the value of whichever created the bucket.
+    #[arg(long = "nats-lease-ttl", default_value = "10s", value_parser = humantime::parse_duration, value_name = "DURATION")]
+    pub lease_ttl: Duration,
+    /// Copies of the lease and latest-frame buckets in a NATS cluster (when creating them).
+    #[arg(long = "nats-replicas", default_value_t = 1, value_name = "N", value_parser = clap::value_parser!(u8).range(1..=5))]
+    pub replicas: u8,
 }
 
 /// Everything the server needs, resolved and checked (files read, defaults filled in).
@@ -128,6 +175,20 @@ pub struct Settings {
     pub legacy: bool,
     pub allow_takeover: bool,
     pub limits: Limits,
+    /// `--nats`: the cluster to join.
+    pub nats: Option<NatsSettings>,
+}
+
+#[derive(Debug, Clone)]
+pub struct NatsSettings {
+    pub urls: Vec<String>,
+    pub creds: Option<PathBuf>,
+    pub token: Option<String>,
+    pub ca: Option<PathBuf>,
+    pub client_cert: Option<(PathBuf, PathBuf)>,
+    pub optional: bool,
+    pub lease_ttl: Duration,
+    pub replicas: u8,
 }
 
 #[derive(Debug, Clone)]
@@ -200,6 +261,7 @@ impl Args {
         if self.idle_timeout <= self.ping_interval {
             bail!("--idle-timeout must be longer than --ping-interval");
         }
+        let nats = self.nats.resolve()?;
         Ok(Settings {
             bind: self.bind,
             port: self.port,
@@ -232,7 +294,39 @@ impl Args {
                 idle_timeout: self.idle_timeout,
                 slow_subscriber_timeout: self.slow_subscriber_timeout,
             },
+            nats,
         })
+    }
+}
+
+impl NatsArgs {
+    fn resolve(self) -> anyhow::Result<Option<NatsSettings>> {
+        let urls: Vec<String> = self
+            .urls
+            .iter()
+            .map(|u| u.trim().to_owned())
+            .filter(|u| !u.is_empty())
+            .collect();
+        if urls.is_empty() {
+            return Ok(None);
+        }
+        for url in &urls {
+            url.parse::<async_nats::ServerAddr>()
+                .map_err(|e| anyhow::anyhow!("--nats {url:?} is not a NATS URL: {e}"))?;
+        }
+        if self.lease_ttl < Duration::from_secs(1) {
+            bail!("--nats-lease-ttl must be at least 1s");
+        }
+        Ok(Some(NatsSettings {
+            urls,
+            creds: self.creds,
+            token: self.token.map(|t| non_empty(t, "--nats-token")).transpose()?,
+            ca: self.ca,
+            client_cert: self.cert.zip(self.key),
+            optional: self.optional,
+            lease_ttl: self.lease_ttl,
+            replicas: self.replicas,
+        }))
     }
 }
 

@@ -5,6 +5,7 @@
 //! (integration tests start it in-process on port 0).
 
 mod channels;
+mod cluster;
 mod config;
 mod files;
 mod host;
@@ -16,5 +17,5 @@ mod server;
 mod session;
 mod state;
 
-pub use config::{Args, Limits, Settings, TlsFiles};
+pub use config::{Args, Limits, NatsSettings, Settings, TlsFiles};
 pub use server::Relay;

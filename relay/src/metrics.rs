@@ -52,6 +52,91 @@ pub struct Metrics {
     closed: Family<ReasonLabel, Counter>,
     channel_publisher: Family<ChannelLabel, Gauge>,
     channel_subscribers: Family<ChannelLabel, Gauge>,
+    /// Only with `--nats`.
+    pub nats: Option<NatsMetrics>,
+}
+
+/// The cluster's own series (`kamen_relay_nats_*`).
+#[derive(Clone, Default)]
+pub struct NatsMetrics {
+    pub connected: Gauge,
+    pub disconnects: Counter,
+    pub forwarded: Counter,
+    pub received: Counter,
+    dropped: Family<ReasonLabel, Counter>,
+    rejected: Family<ReasonLabel, Counter>,
+    pub leases_lost: Counter,
+}
+
+/// Frames not forwarded to NATS or not delivered from it.
+const NATS_DROPPED: [&str; 4] = [
+    // Not forwarded: NATS was unreachable, or the forwarder fell behind.
+    "disconnected",
+    "queue_full",
+    // Not delivered: a replaced publisher's, or while a publisher is connected here.
+    "stale_publisher",
+    "local_publisher",
+];
+/// What arrives from NATS is checked again; besides the protocol's reasons:
+const NATS_REJECTED: [&str; 3] = ["utf8", "no_publisher", "presence"];
+
+impl NatsMetrics {
+    fn register(&self, registry: &mut Registry) {
+        registry.register(
+            "nats_connected",
+            "1 while the relay is connected to NATS",
+            self.connected.clone(),
+        );
+        registry.register(
+            "nats_disconnects",
+            "Times the connection to NATS was lost",
+            self.disconnects.clone(),
+        );
+        registry.register(
+            "nats_forwarded",
+            "Frames of publishers here published to NATS",
+            self.forwarded.clone(),
+        );
+        registry.register(
+            "nats_received",
+            "Frames of publishers on other relays handed to subscribers here",
+            self.received.clone(),
+        );
+        registry.register(
+            "nats_dropped",
+            "Frames not forwarded to NATS (disconnected, queue_full) or not delivered from it \
+             (stale_publisher, local_publisher)",
+            self.dropped.clone(),
+        );
+        registry.register(
+            "nats_rejected",
+            "Messages from NATS that failed validation, by reason",
+            self.rejected.clone(),
+        );
+        registry.register(
+            "leases_lost",
+            "Publishers closed because another relay's publisher holds their channel's lease",
+            self.leases_lost.clone(),
+        );
+        for reason in NATS_DROPPED {
+            self.dropped.get_or_create_owned(&ReasonLabel { reason });
+        }
+        for reason in kamen_protocol::ProtocolError::REASONS
+            .into_iter()
+            .chain(NATS_REJECTED)
+        {
+            self.rejected.get_or_create_owned(&ReasonLabel { reason });
+        }
+    }
+
+    pub fn dropped(&self, reason: &'static str) {
+        debug_assert!(NATS_DROPPED.contains(&reason), "unlisted reason {reason}");
+        self.dropped.get_or_create(&ReasonLabel { reason }).inc();
+    }
+
+    pub fn rejected(&self, reason: &'static str) {
+        self.rejected.get_or_create(&ReasonLabel { reason }).inc();
+    }
 }
 
 /// Every `reason` label of `kamen_relay_rejected`: listed so that each series exists (at 0) from
@@ -95,6 +180,13 @@ impl Drop for ConnectionGauge {
 
 impl Default for Metrics {
     fn default() -> Self {
+        Metrics::new(false)
+    }
+}
+
+impl Metrics {
+    /// The registry, with the `kamen_relay_nats_*` series when `cluster`.
+    pub fn new(cluster: bool) -> Self {
         let mut registry = Registry::with_prefix("kamen_relay");
         let m = Metrics {
             connections: Family::default(),
@@ -106,6 +198,7 @@ impl Default for Metrics {
             closed: Family::default(),
             channel_publisher: Family::default(),
             channel_subscribers: Family::default(),
+            nats: cluster.then(NatsMetrics::default),
             registry: Registry::default(),
         };
         registry.register(
@@ -178,6 +271,9 @@ impl Default for Metrics {
             for &reason in reasons {
                 family.get_or_create_owned(&ReasonLabel { reason });
             }
+        }
+        if let Some(nats) = &m.nats {
+            nats.register(&mut registry);
         }
         Metrics { registry, ..m }
     }
@@ -271,5 +367,16 @@ mod tests {
         }
         let text = Metrics::default().encode();
         assert!(text.contains("kamen_relay_rejected_total{reason=\"duplicate_key\"} 0"));
+        assert!(!text.contains("nats"), "no cluster series on a relay alone");
+        let text = Metrics::new(true).encode();
+        for series in [
+            "kamen_relay_nats_connected 0",
+            "kamen_relay_nats_dropped_total{reason=\"queue_full\"} 0",
+            "kamen_relay_nats_rejected_total{reason=\"reserved_type\"} 0",
+            "kamen_relay_nats_rejected_total{reason=\"presence\"} 0",
+            "kamen_relay_leases_lost_total 0",
+        ] {
+            assert!(text.contains(series), "{series}\n{text}");
+        }
     }
 }

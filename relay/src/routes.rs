@@ -18,6 +18,7 @@ use tower::ServiceExt;
 use tower_http::services::{ServeDir, ServeFile};
 use tracing::warn;
 
+use crate::cluster::Claim;
 use crate::config::Settings;
 use crate::files;
 use crate::host::Verdict;
@@ -25,6 +26,10 @@ use crate::limits::ConnectionPermit;
 use crate::metrics::Role;
 use crate::session;
 use crate::state::{AppState, ConnectionInfo};
+
+/// How long a new subscriber waits for its channel's link to read the cluster's state (NATS
+/// being slow or away, it starts without).
+const LINK_READY_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
 
 /// Shown for every page while the animator has not been built.
 pub const ANIMATOR_MISSING: &str = "animator not built: run scripts/build-web.sh";
@@ -240,20 +245,39 @@ async fn publish(
         move |socket, app| async move {
             let force = app.settings.allow_takeover;
             let session_id = session_id.as_deref();
+            if app.channels.may_publish(&channel, session_id, force).is_err() {
+                return refuse_busy(app, socket, &channel, "").await;
+            }
+            // In a cluster, the channel's lease first: one publisher across all relays.
+            let lease = match &app.cluster {
+                None => None,
+                Some(cluster) => match cluster
+                    .claim(&channel, session_id, replaceable, force)
+                    .await
+                {
+                    Claim::Granted(lease) => Some(lease),
+                    Claim::Busy => {
+                        return refuse_busy(app, socket, &channel, " on another relay").await;
+                    }
+                },
+            };
             match app
                 .channels
                 .publish(&channel, session_id, replaceable, force)
             {
-                Ok(publisher) => session::publisher(socket, app, publisher).await,
-                Err(_busy) => {
-                    app.metrics.rejected("publisher_busy");
-                    warn!("refused a second publisher on channel {channel:?}");
-                    let reason = format!("channel {channel:?} already has a publisher");
-                    session::refuse(socket, session::POLICY, reason).await;
-                }
+                Ok(publisher) => session::publisher(socket, app, publisher, lease).await,
+                // Another publisher got here while the lease was asked for.
+                Err(_busy) => refuse_busy(app, socket, &channel, "").await,
             }
         },
     )
+}
+
+async fn refuse_busy(app: AppState, socket: WebSocket, channel: &str, elsewhere: &str) {
+    app.metrics.rejected("publisher_busy");
+    warn!("refused a second publisher on channel {channel:?}{elsewhere}");
+    let reason = format!("channel {channel:?} already has a publisher{elsewhere}");
+    session::refuse(socket, session::POLICY, reason).await;
 }
 
 async fn subscribe(
@@ -285,7 +309,12 @@ async fn subscribe(
         4096,
         move |socket, app| async move {
             let sub = app.channels.subscribe(&channel);
-            session::subscriber(socket, app, sub).await;
+            // In a cluster: the channel's publisher elsewhere and its latest frame, first.
+            let link = app.cluster.as_ref().map(|c| c.join(&sub.channel));
+            if let Some(link) = &link {
+                link.ready(LINK_READY_WAIT).await;
+            }
+            session::subscriber(socket, app, sub, link).await;
         },
     )
 }
@@ -364,16 +393,16 @@ async fn serve_from(dirs: &[PathBuf], path: &str, request: Request) -> Response 
 
 async fn healthz(State(app): State<AppState>) -> Response {
     let open = |role| app.metrics.open(role);
-    let channels: Vec<_> = app
-        .channels
-        .snapshot()
-        .into_iter()
-        .map(|(name, publisher, subscribers)| {
-            json!({ "name": name, "publisher": publisher, "subscribers": subscribers })
-        })
-        .collect();
-    Json(json!({
-        "status": if app.shutdown.is_cancelled() { "stopping" } else { "ok" },
+    let status = if app.shutdown.is_cancelled() {
+        "stopping"
+    } else if app.cluster.as_ref().is_some_and(|c| !c.online()) {
+        // Serving, but only this relay's own publishers and subscribers.
+        "degraded"
+    } else {
+        "ok"
+    };
+    let mut health = json!({
+        "status": status,
         "version": env!("CARGO_PKG_VERSION"),
         "uptime_s": app.started.elapsed().as_secs(),
         "connections": {
@@ -382,9 +411,12 @@ async fn healthz(State(app): State<AppState>) -> Response {
             "subscriber": open(Role::Subscriber),
             "legacy": open(Role::Legacy),
         },
-        "channels": channels,
-    }))
-    .into_response()
+        "channels": app.channels.snapshot(),
+    });
+    if let Some(cluster) = &app.cluster {
+        health["nats"] = cluster.health();
+    }
+    Json(health).into_response()
 }
 
 async fn metrics(State(app): State<AppState>) -> Response {

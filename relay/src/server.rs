@@ -21,6 +21,7 @@ use tokio_rustls::rustls;
 use tower::ServiceExt;
 use tracing::{debug, warn};
 
+use crate::cluster::Cluster;
 use crate::config::{Settings, TlsFiles};
 use crate::routes::{ANIMATOR_MISSING, router};
 use crate::state::{AppState, ConnectionInfo};
@@ -51,7 +52,11 @@ impl Relay {
         if settings.legacy {
             warn_legacy();
         }
-        let app = AppState::new(settings);
+        let mut app = AppState::new(settings);
+        if let Some(nats) = &app.settings.nats {
+            let cluster = Cluster::connect(nats, &app.metrics, &app.tasks, &app.shutdown).await?;
+            app.cluster = Some(cluster);
+        }
         let accept = tokio::spawn(accept_loop(listener, tls, router(app.clone()), app.clone()));
         Ok(Relay { app, addr, accept })
     }
@@ -75,6 +80,9 @@ impl Relay {
             .is_err()
         {
             warn!("some connections did not close in time");
+        }
+        if let Some(cluster) = &self.app.cluster {
+            cluster.flush().await;
         }
     }
 

@@ -14,6 +14,7 @@ use tokio_tungstenite::tungstenite::{self, error::CapacityError};
 use tracing::{debug, info, warn};
 
 use crate::channels::{Publisher, PublisherPresence, Relayed, Subscriber};
+use crate::cluster::{Lease, Link};
 use crate::limits::RateLimiter;
 use crate::metrics::{Metrics, Role};
 use crate::state::AppState;
@@ -157,7 +158,12 @@ fn reject(app: &AppState, err: &ProtocolError) -> End {
     End::Close(err.close_code(), err.to_string())
 }
 
-pub async fn publisher(mut ws: WebSocket, app: AppState, publisher: Publisher) {
+pub async fn publisher(
+    mut ws: WebSocket,
+    app: AppState,
+    publisher: Publisher,
+    lease: Option<Lease>,
+) {
     let messages_in = app.metrics.messages_in(Role::Publisher);
     let _open = app.metrics.connected(Role::Publisher);
     let channel = publisher.channel_name().to_owned();
@@ -168,7 +174,15 @@ pub async fn publisher(mut ws: WebSocket, app: AppState, publisher: Publisher) {
     // Made once: a `cancelled()` future registers with the token, shared by every session.
     let shutdown = app.shutdown.cancelled();
     let evicted = publisher.evicted.clone().cancelled_owned();
-    tokio::pin!(shutdown, evicted);
+    // In a cluster: another relay's publisher took the channel (or got it while NATS was away).
+    let lost = lease.as_ref().map(|l| l.lost.clone());
+    let lost = async move {
+        match lost {
+            Some(lost) => lost.cancelled_owned().await,
+            None => std::future::pending().await,
+        }
+    };
+    tokio::pin!(shutdown, evicted, lost);
     let end = loop {
         // In this order: once replaced, not one more message of this publisher is read.
         tokio::select! {
@@ -179,6 +193,13 @@ pub async fn publisher(mut ws: WebSocket, app: AppState, publisher: Publisher) {
             _ = &mut evicted => {
                 app.metrics.closed("taken_over");
                 break End::Close(POLICY, "replaced by a new publisher (takeover)".into());
+            }
+            _ = &mut lost => {
+                app.metrics.closed("taken_over");
+                break End::Close(
+                    POLICY,
+                    "replaced by a publisher on another relay (takeover)".into(),
+                );
             }
             _ = keepalive.due() => {
                 if let Some(end) = keepalive.ping(&mut ws, &app).await {
@@ -210,6 +231,9 @@ pub async fn publisher(mut ws: WebSocket, app: AppState, publisher: Publisher) {
                             // The publisher's own text goes out: no re-serialization.
                             // Not sent when replaced meanwhile: `evicted` ends the loop next.
                             Ok(_) => {
+                                if let Some(lease) = &lease {
+                                    lease.forward(&text);
+                                }
                                 if publisher.send(text) {
                                     messages_in.inc();
                                 }
@@ -233,21 +257,31 @@ pub async fn publisher(mut ws: WebSocket, app: AppState, publisher: Publisher) {
             }
         }
     };
-    // Free the channel before the closing handshake so subscribers hear at once.
+    // Free the channel before the closing handshake so subscribers hear at once (here, then in
+    // the cluster).
     drop(publisher);
+    drop(lease);
     info!("publisher left channel {channel:?}");
     finish(ws, end).await;
 }
 
-pub async fn subscriber(mut ws: WebSocket, app: AppState, mut sub: Subscriber) {
+/// A subscriber; in a cluster `_link` keeps its channel's link alive while it is subscribed.
+pub async fn subscriber(
+    mut ws: WebSocket,
+    app: AppState,
+    mut sub: Subscriber,
+    _link: Option<Arc<Link>>,
+) {
     let _open = app.metrics.connected(Role::Subscriber);
     let channel = sub.channel.name().to_owned();
     debug!("subscriber joined channel {channel:?}");
-    let mut told_publisher = sub.publisher;
+    // As of now (in a cluster the link has just read it); a presence change queued since
+    // subscribing repeats this and is skipped.
+    let mut told_publisher = sub.channel.has_publisher();
     let mut first: Vec<Utf8Bytes> = vec![
         Control::Welcome {
             channel: channel.clone(),
-            publisher: sub.publisher,
+            publisher: told_publisher,
         }
         .to_json()
         .into(),

@@ -9,6 +9,7 @@ use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
 use crate::channels::{Channels, Relayed};
+use crate::cluster::Cluster;
 use crate::config::Settings;
 use crate::host::HostGuard;
 use crate::limits::{ConnectionLimiter, ConnectionPermit};
@@ -21,6 +22,8 @@ pub struct AppState {
     pub metrics: Arc<Metrics>,
     pub limiter: Arc<ConnectionLimiter>,
     pub hosts: Arc<HostGuard>,
+    /// With `--nats`: the other relays sharing these channels.
+    pub cluster: Option<Arc<Cluster>>,
     /// Cancelled on SIGINT/SIGTERM: every session closes with 1001.
     pub shutdown: CancellationToken,
     /// Every connection and websocket task, so shutdown can wait for their close handshakes.
@@ -32,12 +35,13 @@ pub struct AppState {
 
 impl AppState {
     pub fn new(settings: Settings) -> Self {
-        let metrics = Arc::new(Metrics::default());
+        let metrics = Arc::new(Metrics::new(settings.nats.is_some()));
         let limits = &settings.limits;
         AppState {
             channels: crate::channels::Channels::new(limits.subscriber_queue, metrics.clone()),
             limiter: ConnectionLimiter::new(limits.max_connections, limits.max_connections_per_ip),
             hosts: Arc::new(HostGuard::new(settings.bind, settings.allow_hosts.clone())),
+            cluster: None,
             legacy: broadcast::channel(limits.subscriber_queue).0,
             metrics,
             shutdown: CancellationToken::new(),

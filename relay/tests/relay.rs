@@ -644,7 +644,7 @@ async fn healthz_and_metrics_report_what_happened() {
     assert_eq!(health["connections"]["subscriber"], 2);
     assert_eq!(
         health["channels"],
-        serde_json::json!([{ "name": "stats", "publisher": true, "subscribers": 2 }])
+        serde_json::json!([{ "name": "stats", "publisher": true, "remote_publisher": false, "subscribers": 2 }])
     );
 
     // 5 frames in; to each of 2 subscribers: welcome, back, 5 frames.
