@@ -518,9 +518,15 @@ mod tests {
         channel.set_remote_publisher(None, &metrics);
         let seen: Vec<String> = std::iter::from_fn(|| sub.rx.try_recv().ok())
             .map(|m| m.text.to_string())
-            .map(|t| t.replace("{\"type\":\"publisher_", "").replace(",\"channel\":\"c\"}", ""))
+            .map(|t| {
+                t.replace("{\"type\":\"publisher_", "")
+                    .replace(",\"channel\":\"c\"}", "")
+            })
             .collect();
-        assert_eq!(seen, ["back\"", "1", "back\"", "back\"", "2", "3", "gone\""]);
+        assert_eq!(
+            seen,
+            ["back\"", "1", "back\"", "back\"", "2", "3", "gone\""]
+        );
         assert_eq!(channel.latest().as_deref(), Some("3"));
     }
 }

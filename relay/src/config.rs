@@ -121,38 +121,38 @@ pub struct NatsArgs {
         value_delimiter = ',',
         value_name = "URL[,URL…]"
     )]
-    pub urls: Vec<String>,
+    pub nats_urls: Vec<String>,
     /// NATS credentials file (JWT and NKey seed, as `nsc` writes it).
-    #[arg(long = "nats-creds", value_name = "FILE", requires = "urls")]
-    pub creds: Option<PathBuf>,
+    #[arg(long = "nats-creds", value_name = "FILE", requires = "nats_urls")]
+    pub nats_creds: Option<PathBuf>,
     /// NATS token (a server started with --auth).
     #[arg(
         long = "nats-token",
         env = "KAMEN_NATS_TOKEN",
         hide_env_values = true,
         value_name = "T",
-        requires = "urls"
+        requires = "nats_urls"
     )]
-    pub token: Option<String>,
+    pub nats_token: Option<String>,
     /// Also trust the CA certificate(s) in this PEM file for tls:// servers.
-    #[arg(long = "nats-ca", value_name = "FILE", requires = "urls")]
-    pub ca: Option<PathBuf>,
+    #[arg(long = "nats-ca", value_name = "FILE", requires = "nats_urls")]
+    pub nats_ca: Option<PathBuf>,
     /// Client certificate (PEM) for servers that verify clients (with --nats-key).
-    #[arg(long = "nats-cert", value_name = "FILE", requires_all = ["urls", "key"])]
-    pub cert: Option<PathBuf>,
+    #[arg(long = "nats-cert", value_name = "FILE", requires_all = ["nats_urls", "nats_key"])]
+    pub nats_cert: Option<PathBuf>,
     /// Private key (PEM) of --nats-cert.
-    #[arg(long = "nats-key", value_name = "FILE", requires = "cert")]
-    pub key: Option<PathBuf>,
+    #[arg(long = "nats-key", value_name = "FILE", requires = "nats_cert")]
+    pub nats_key: Option<PathBuf>,
     /// Start even when NATS cannot be reached (serve alone, join once it can).
-    #[arg(long = "nats-optional", requires = "urls")]
-    pub optional: bool,
+    #[arg(long = "nats-optional", requires = "nats_urls")]
+    pub nats_optional: bool,
     /// How long a publisher's lease outlives its relay: a killed relay's channels are free
     /// after this. Every relay of a cluster uses the value of whichever created the bucket.
     #[arg(long = "nats-lease-ttl", default_value = "10s", value_parser = humantime::parse_duration, value_name = "DURATION")]
-    pub lease_ttl: Duration,
+    pub nats_lease_ttl: Duration,
     /// Copies of the lease and latest-frame buckets in a NATS cluster (when creating them).
     #[arg(long = "nats-replicas", default_value_t = 1, value_name = "N", value_parser = clap::value_parser!(u8).range(1..=5))]
-    pub replicas: u8,
+    pub nats_replicas: u8,
 }
 
 /// Everything the server needs, resolved and checked (files read, defaults filled in).
@@ -184,6 +184,8 @@ pub struct NatsSettings {
     pub urls: Vec<String>,
     pub creds: Option<PathBuf>,
     pub token: Option<String>,
+    /// `nats://user:password@host` (async-nats reads no credentials from URLs itself).
+    pub user_password: Option<(String, String)>,
     pub ca: Option<PathBuf>,
     pub client_cert: Option<(PathBuf, PathBuf)>,
     pub optional: bool,
@@ -302,7 +304,7 @@ impl Args {
 impl NatsArgs {
     fn resolve(self) -> anyhow::Result<Option<NatsSettings>> {
         let urls: Vec<String> = self
-            .urls
+            .nats_urls
             .iter()
             .map(|u| u.trim().to_owned())
             .filter(|u| !u.is_empty())
@@ -310,23 +312,51 @@ impl NatsArgs {
         if urls.is_empty() {
             return Ok(None);
         }
+        let mut token = self
+            .nats_token
+            .map(|t| non_empty(t, "--nats-token"))
+            .transpose()?;
+        let mut user_password = None;
         for url in &urls {
-            url.parse::<async_nats::ServerAddr>()
-                .map_err(|e| anyhow::anyhow!("--nats {url:?} is not a NATS URL: {e}"))?;
+            let addr = url.parse::<async_nats::ServerAddr>().map_err(|e| {
+                anyhow::anyhow!("--nats {:?} is not a NATS URL: {e}", redacted(url))
+            })?;
+            match (addr.username(), addr.password()) {
+                (Some(user), Some(password)) => {
+                    user_password.get_or_insert((user.to_owned(), password.to_owned()));
+                }
+                (Some(url_token), None) => {
+                    token.get_or_insert(url_token.to_owned());
+                }
+                _ => {}
+            }
         }
-        if self.lease_ttl < Duration::from_secs(1) {
+        if self.nats_lease_ttl < Duration::from_secs(1) {
             bail!("--nats-lease-ttl must be at least 1s");
         }
         Ok(Some(NatsSettings {
             urls,
-            creds: self.creds,
-            token: self.token.map(|t| non_empty(t, "--nats-token")).transpose()?,
-            ca: self.ca,
-            client_cert: self.cert.zip(self.key),
-            optional: self.optional,
-            lease_ttl: self.lease_ttl,
-            replicas: self.replicas,
+            creds: self.nats_creds,
+            token,
+            user_password,
+            ca: self.nats_ca,
+            client_cert: self.nats_cert.zip(self.nats_key),
+            optional: self.nats_optional,
+            lease_ttl: self.nats_lease_ttl,
+            replicas: self.nats_replicas,
         }))
+    }
+}
+
+/// A URL as it may be shown: credentials in it replaced by `***`.
+pub fn redacted(url: &str) -> String {
+    let Some((scheme, rest)) = url.split_once("://") else {
+        return url.to_owned();
+    };
+    let authority_end = rest.find('/').unwrap_or(rest.len());
+    match rest[..authority_end].rfind('@') {
+        Some(at) => format!("{scheme}://***{}", &rest[at..]),
+        None => url.to_owned(),
     }
 }
 
@@ -420,5 +450,29 @@ mod tests {
         .unwrap();
         assert_eq!(s.limits.handshake_timeout, Duration::from_millis(250));
         assert_eq!(s.avatar_dirs, [PathBuf::from("a"), PathBuf::from("b")]);
+    }
+
+    #[test]
+    fn nats_urls_and_their_credentials() {
+        assert!(parse(&[]).unwrap().nats.is_none() || std::env::var_os("KAMEN_NATS").is_some());
+        let s = parse(&["--nats", "nats://a:4222, tls://u:p@b:4222,nats://tok@c"]).unwrap();
+        let nats = s.nats.unwrap();
+        assert_eq!(nats.urls.len(), 3);
+        assert_eq!(nats.user_password, Some(("u".into(), "p".into())));
+        assert_eq!(nats.token.as_deref(), Some("tok"));
+        assert_eq!(nats.lease_ttl, Duration::from_secs(10));
+        let s = parse(&["--nats", "nats://tok@c", "--nats-token", "flag"]).unwrap();
+        assert_eq!(
+            s.nats.unwrap().token.as_deref(),
+            Some("flag"),
+            "the flag wins"
+        );
+        assert_eq!(redacted("tls://u:p@b:4222/x"), "tls://***@b:4222/x");
+        assert_eq!(redacted("nats://b:4222"), "nats://b:4222");
+        let err = parse(&["--nats", "nats://a", "--nats-lease-ttl", "500ms"]).unwrap_err();
+        assert_eq!(err.to_string(), "--nats-lease-ttl must be at least 1s");
+        assert!(parse(&["--nats-optional"]).is_err(), "needs --nats");
+        assert!(parse(&["--nats", "nats://a", "--nats-cert", "c.pem"]).is_err());
+        assert!(parse(&["--nats", "nats://a", "--nats-replicas", "0"]).is_err());
     }
 }

@@ -7,7 +7,11 @@ use tracing_subscriber::EnvFilter;
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        // async-nats logs every failed reconnection attempt; the relay logs each change of the
+        // connection's state once instead.
+        .with_env_filter(
+            EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,async_nats=off".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     let args = Args::parse();

@@ -245,7 +245,11 @@ async fn publish(
         move |socket, app| async move {
             let force = app.settings.allow_takeover;
             let session_id = session_id.as_deref();
-            if app.channels.may_publish(&channel, session_id, force).is_err() {
+            if app
+                .channels
+                .may_publish(&channel, session_id, force)
+                .is_err()
+            {
                 return refuse_busy(app, socket, &channel, "").await;
             }
             // In a cluster, the channel's lease first: one publisher across all relays.

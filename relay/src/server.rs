@@ -45,17 +45,18 @@ impl Relay {
             .await
             .map_err(|e| bind_error(requested, e))?;
         let addr = listener.local_addr()?;
+        let mut app = AppState::new(settings);
+        if let Some(nats) = &app.settings.nats {
+            let cluster = Cluster::connect(nats, &app.metrics, &app.tasks, &app.shutdown).await?;
+            app.cluster = Some(cluster);
+        }
+        let settings = &app.settings;
         if !settings.web_root.join("index.html").is_file() {
             static ONCE: Once = Once::new();
             ONCE.call_once(|| warn!("{ANIMATOR_MISSING} (no {})", settings.web_root.display()));
         }
         if settings.legacy {
             warn_legacy();
-        }
-        let mut app = AppState::new(settings);
-        if let Some(nats) = &app.settings.nats {
-            let cluster = Cluster::connect(nats, &app.metrics, &app.tasks, &app.shutdown).await?;
-            app.cluster = Some(cluster);
         }
         let accept = tokio::spawn(accept_loop(listener, tls, router(app.clone()), app.clone()));
         Ok(Relay { app, addr, accept })

@@ -2,78 +2,10 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::net::SocketAddr;
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::Child;
 use std::time::{Duration, Instant};
 
 use common::*;
-
-const BINARY: &str = env!("CARGO_BIN_EXE_kamen-relay");
-
-fn relay_command(args: &[&str]) -> Command {
-    let mut command = Command::new(BINARY);
-    command
-        .args(["--port", "0", "--token", TOKEN])
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .stdin(Stdio::null());
-    command
-}
-
-/// Starts the binary and reads its banner for the address it listens on.
-fn spawn_relay(args: &[&str]) -> (Child, SocketAddr) {
-    let mut child = relay_command(args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let first = lines.next().expect("a banner").unwrap();
-    let addr = first
-        .split_once(" listening on ")
-        .unwrap_or_else(|| panic!("unexpected banner {first:?}"))
-        .1
-        .parse()
-        .unwrap();
-    // Keep draining stdout so the relay can never block on it.
-    std::thread::spawn(move || lines.for_each(drop));
-    (child, addr)
-}
-
-fn wait_for_exit(child: &mut Child) -> ExitStatus {
-    let deadline = Instant::now() + WAIT;
-    loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            return status;
-        }
-        assert!(Instant::now() < deadline, "the relay did not exit");
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
-/// Runs the binary with exactly `args` to its (quick) exit: status and stderr.
-fn run_to_failure(args: &[&str]) -> (ExitStatus, String) {
-    let mut child = Command::new(BINARY)
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let status = wait_for_exit(&mut child);
-    let mut stderr = String::new();
-    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
-    (status, stderr)
-}
-
-fn terminate(child: &Child) {
-    let status = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
-}
 
 fn rss_kib(child: &Child) -> u64 {
     let status = std::fs::read_to_string(format!("/proc/{}/status", child.id())).unwrap();
@@ -83,7 +15,8 @@ fn rss_kib(child: &Child) -> u64 {
 
 #[tokio::test]
 async fn sigterm_closes_every_client_with_1001_and_exits_0() {
-    let (mut child, addr) = spawn_relay(&[]);
+    let mut relay = RelayProcess::start(&[]);
+    let addr = relay.addr;
     let mut sub = connect(&ws_url(addr, "/ws/sub/bye")).await.unwrap();
     assert!(next_text(&mut sub).await.contains("welcome"));
     let mut publisher = connect(&ws_url(addr, &format!("/ws/pub/bye?token={TOKEN}")))
@@ -92,12 +25,12 @@ async fn sigterm_closes_every_client_with_1001_and_exits_0() {
     send(&mut publisher, frame(1)).await;
     assert!(next_text(&mut sub).await.contains("publisher_back"));
     assert_eq!(seq_of(&next_text(&mut sub).await), 1);
-    terminate(&child);
+    relay.terminate();
     for ws in [&mut sub, &mut publisher] {
         let (code, reason, _) = close_frame(ws).await;
         assert_eq!((code, reason.as_str()), (1001, "server shutting down"));
     }
-    let status = tokio::task::spawn_blocking(move || wait_for_exit(&mut child))
+    let status = tokio::task::spawn_blocking(move || relay.wait_for_exit())
         .await
         .unwrap();
     assert_eq!(status.code(), Some(0));
@@ -166,12 +99,13 @@ fn start_up_errors_are_one_clear_line_and_a_failure() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn subscribers_that_never_read_do_not_grow_the_relays_memory() {
-    let (mut child, addr) = spawn_relay(&[
+    let mut relay = RelayProcess::start(&[
         "--max-publish-rate",
         "100000",
         "--slow-subscriber-timeout",
         "60s",
     ]);
+    let addr = relay.addr;
     let mut stalled = Vec::new();
     for _ in 0..4 {
         stalled.push(stalled_subscriber(&addr, "mem").await);
@@ -192,12 +126,12 @@ async fn subscribers_that_never_read_do_not_grow_the_relays_memory() {
     };
     // Warm up until the stalled sockets are full, then measure.
     lockstep(0, 400).await;
-    let before = rss_kib(&child);
+    let before = rss_kib(&relay.child);
     let started = Instant::now();
     let total = 2000;
     lockstep(400, total).await;
     let per_frame = started.elapsed() / (total - 400) as u32;
-    let after = rss_kib(&child);
+    let after = rss_kib(&relay.child);
     eprintln!(
         "relay RSS {before} KiB → {after} KiB over {} frames, {per_frame:?} per frame",
         total - 400
@@ -217,8 +151,8 @@ async fn subscribers_that_never_read_do_not_grow_the_relays_memory() {
         5.0
     );
     drop(stalled);
-    terminate(&child);
-    let status = tokio::task::spawn_blocking(move || wait_for_exit(&mut child))
+    relay.terminate();
+    let status = tokio::task::spawn_blocking(move || relay.wait_for_exit())
         .await
         .unwrap();
     assert_eq!(status.code(), Some(0));

@@ -105,7 +105,8 @@ impl Cluster {
             }
         }
         if held.is_some() {
-            self.announce(&key, presence(PresenceEvent::Back, &id)).await;
+            self.announce(&key, presence(PresenceEvent::Back, &id))
+                .await;
         }
         let (lost, release) = (CancellationToken::new(), CancellationToken::new());
         let keeper = Keeper {

@@ -13,9 +13,10 @@
 use std::sync::{Arc, Weak};
 use std::time::Duration;
 
-use async_nats::Message;
 use async_nats::jetstream::kv::Operation;
+use async_nats::{HeaderMap, Message};
 use axum::extract::ws::Utf8Bytes;
+use bytes::Bytes;
 use futures_util::StreamExt;
 use kamen_protocol::parse_frame;
 use tokio::sync::watch;
@@ -26,6 +27,9 @@ use tracing::{debug, warn};
 use super::Cluster;
 use super::wire::{self, LeaseRecord, Presence, PresenceEvent};
 use crate::channels::Channel;
+
+/// The key-value header that marks a deleted or purged key.
+const KV_OPERATION: &str = "KV-Operation";
 
 /// Held by each subscriber session of the channel; the last one dropped ends the link.
 pub struct Link {
@@ -89,16 +93,13 @@ struct Runner {
 }
 
 impl Runner {
-    async fn run(
-        mut self,
-        stop: CancellationToken,
-        ready: watch::Sender<bool>,
-        link: Weak<Link>,
-    ) {
+    async fn run(mut self, stop: CancellationToken, ready: watch::Sender<bool>, link: Weak<Link>) {
         let client = &self.cluster.client;
         let subscribed = async {
             let frames = client.subscribe(wire::frames_subject(&self.key)).await?;
             let presence = client.subscribe(wire::presence_subject(&self.key)).await?;
+            // Once the server has the subscriptions, nothing published after is missed.
+            let _ = tokio::time::timeout(Duration::from_secs(2), client.flush()).await;
             Ok::<_, async_nats::SubscribeError>((frames, presence))
         };
         let (mut frames, mut presence) = tokio::select! {
@@ -124,7 +125,7 @@ impl Runner {
             tokio::select! {
                 _ = stop.cancelled() => break,
                 message = frames.next() => match message {
-                    Some(message) => self.frame(message),
+                    Some(message) => self.frame(message.payload, message.headers.as_ref(), true),
                     None => break,
                 },
                 message = presence.next() => match message {
@@ -180,21 +181,24 @@ impl Runner {
         if !latest || self.channel.has_local_publisher() {
             return;
         }
-        let Ok(Some(entry)) = stores.latest.entry(&self.key).await else {
+        // The stored message itself, with its headers: it passes the checks a live one does.
+        let subject = wire::frames_subject(&self.key);
+        let Ok(stored) = stores
+            .latest
+            .stream
+            .direct_get_last_for_subject(subject)
+            .await
+        else {
             return;
         };
-        if entry.operation != Operation::Put
-            || self.channel.latest().is_some_and(|l| l.as_bytes() == entry.value)
+        if self
+            .channel
+            .latest()
+            .is_some_and(|l| l.as_bytes() == stored.payload)
         {
             return;
         }
-        let Ok(text) = Utf8Bytes::try_from(entry.value) else {
-            return;
-        };
-        if let Ok(frame) = parse_frame(text.as_str()) {
-            self.repeat_of = Some((frame.source, frame.seq));
-            self.channel.remote_frame(text);
-        }
+        self.frame(stored.payload, Some(&stored.headers), false);
     }
 
     fn set_publisher(&self, id: Option<Arc<str>>) {
@@ -202,37 +206,49 @@ impl Runner {
             .set_remote_publisher(id, &self.cluster.relay_metrics);
     }
 
-    fn frame(&mut self, message: Message) {
+    /// A frame from NATS: `live` from the subscription, or else the latest one stored in the
+    /// bucket (which may be of a publisher that has left).
+    fn frame(&mut self, payload: Bytes, headers: Option<&HeaderMap>, live: bool) {
         let metrics = &self.cluster.metrics;
-        let Ok(text) = Utf8Bytes::try_from(message.payload) else {
+        if headers
+            .and_then(|h| h.get(KV_OPERATION))
+            .is_some_and(|op| op.as_str() != "PUT")
+        {
+            return;
+        }
+        let Ok(text) = Utf8Bytes::try_from(payload) else {
             return self.reject("utf8", "a frame that is not UTF-8");
         };
         let frame = match parse_frame(text.as_str()) {
             Ok(frame) => frame,
             Err(err) => return self.reject(err.reason(), &format!("an invalid frame: {err}")),
         };
-        let Some(sender) = message
-            .headers
-            .as_ref()
+        let Some(sender) = headers
             .and_then(|h| h.get(wire::PUBLISHER_HEADER))
             .map(|v| v.as_str())
             .filter(|id| wire::valid_id(id))
         else {
             return self.reject("no_publisher", "a frame without its publisher's id");
         };
-        match self.channel.remote_publisher() {
-            // Its presence message was missed (or not yet seen): the frame says it all.
-            None if !self.channel.has_local_publisher() => {
-                self.set_publisher(Some(Arc::from(sender)));
+        if live {
+            match self.channel.remote_publisher() {
+                // Its presence message was missed (or not yet seen): the frame says it all.
+                None if !self.channel.has_local_publisher() => {
+                    self.set_publisher(Some(Arc::from(sender)));
+                }
+                Some(current) if &*current != sender => {
+                    return metrics.dropped("stale_publisher");
+                }
+                _ => {}
             }
-            Some(current) if &*current != sender => return metrics.dropped("stale_publisher"),
-            _ => {}
-        }
-        if let Some((source, seq)) = &self.repeat_of {
-            if frame.source == *source && frame.seq <= *seq {
-                return;
+            if let Some((source, seq)) = &self.repeat_of {
+                if frame.source == *source && frame.seq <= *seq {
+                    return;
+                }
+                self.repeat_of = None;
             }
-            self.repeat_of = None;
+        } else {
+            self.repeat_of = Some((frame.source, frame.seq));
         }
         if self.channel.remote_frame(text) {
             metrics.received.inc();

@@ -22,7 +22,7 @@ use std::sync::{Arc, Mutex, RwLock, Weak};
 use std::time::Duration;
 
 use anyhow::{Context as _, bail};
-use async_nats::jetstream::{self, kv};
+use async_nats::jetstream::{self, kv, stream};
 use async_nats::{Client, ConnectOptions, Event, HeaderMap, ServerAddr, Subject};
 use bytes::Bytes;
 use tokio::sync::{mpsc, watch};
@@ -30,7 +30,7 @@ use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 use tracing::{info, warn};
 
-use crate::config::NatsSettings;
+use crate::config::{NatsSettings, redacted};
 use crate::metrics::{Metrics, NatsMetrics};
 
 pub use lease::{Claim, Lease};
@@ -116,7 +116,7 @@ impl Cluster {
             .connect(addrs)
             .await
             .map_err(|e| {
-                anyhow::anyhow!("cannot reach NATS at {}: {e}", settings.urls.join(","))
+                anyhow::anyhow!("cannot connect to NATS at {}: {e}", shown(&settings.urls))
             })?;
         let mut jetstream = jetstream::new(client.clone());
         jetstream.set_timeout(REQUEST_TIMEOUT);
@@ -161,7 +161,7 @@ impl Cluster {
         info!(
             "relay {} joins the cluster through NATS at {}",
             cluster.relay_id,
-            settings.urls.join(",")
+            shown(&settings.urls)
         );
         Ok(cluster)
     }
@@ -198,7 +198,7 @@ impl Cluster {
             "online": self.online(),
             "relay_id": self.relay_id,
             "lease_ttl_ms": self.lease_ttl().as_millis() as u64,
-            "servers": self.settings.urls,
+            "servers": self.settings.urls.iter().map(|u| redacted(u)).collect::<Vec<_>>(),
         })
     }
 
@@ -260,7 +260,9 @@ impl Cluster {
                     Ok(()) => break,
                     Err(err) if !warned => {
                         warned = true;
-                        warn!("NATS is connected but its key-value buckets are not usable: {err:#}");
+                        warn!(
+                            "NATS is connected but its key-value buckets are not usable: {err:#}"
+                        );
                     }
                     Err(_) => {}
                 }
@@ -323,24 +325,33 @@ impl Cluster {
         if let Ok(store) = self.jetstream.get_key_value(name).await {
             return Ok(store);
         }
-        let config = kv::Config {
-            bucket: name.to_owned(),
-            description: description.to_owned(),
-            history: 1,
+        // The stream a key-value bucket is, as async-nats' `create_key_value` makes it; that
+        // one first reads the account's info in a form nats-server 2.9 does not send.
+        let config = stream::Config {
+            name: format!("KV_{name}"),
+            description: Some(description.to_owned()),
+            subjects: vec![format!("$KV.{name}.>")],
+            max_messages_per_subject: 1,
             max_age,
-            max_value_size,
+            max_message_size: max_value_size,
+            storage: stream::StorageType::File,
             num_replicas: usize::from(self.settings.replicas),
-            ..kv::Config::default()
+            allow_rollup: true,
+            deny_delete: true,
+            allow_direct: true,
+            discard: stream::DiscardPolicy::New,
+            ..stream::Config::default()
         };
-        match self.jetstream.create_key_value(config).await {
+        let created = self.jetstream.create_stream(config).await;
+        match self.jetstream.get_key_value(name).await {
             Ok(store) => Ok(store),
-            Err(create) => match self.jetstream.get_key_value(name).await {
-                Ok(store) => Ok(store),
-                Err(_) => Err(anyhow::Error::new(create).context(format!(
-                    "cannot create the key-value bucket {name} (is JetStream enabled: \
-                     nats-server -js?)"
-                ))),
-            },
+            Err(get) => Err(match created {
+                Err(create) => anyhow::Error::new(create),
+                Ok(_) => anyhow::Error::new(get),
+            }
+            .context(format!(
+                "cannot create the key-value bucket {name} (is JetStream enabled: nats-server -js?)"
+            ))),
         }
     }
 
@@ -366,6 +377,9 @@ async fn options(
     }
     if let Some(token) = &settings.token {
         options = options.token(token.clone());
+    }
+    if let Some((user, password)) = &settings.user_password {
+        options = options.user_and_password(user.clone(), password.clone());
     }
     if let Some(ca) = &settings.ca {
         if !ca.is_file() {
@@ -398,7 +412,10 @@ impl Status {
         match event {
             Event::Connected => {
                 let first = self.metrics.disconnects.get() == 0;
-                if self.connected.send_if_modified(|c| !std::mem::replace(c, true)) {
+                if self
+                    .connected
+                    .send_if_modified(|c| !std::mem::replace(c, true))
+                {
                     self.metrics.connected.set(1);
                     if first {
                         info!("connected to NATS");
@@ -408,7 +425,10 @@ impl Status {
                 }
             }
             Event::Disconnected | Event::Closed => {
-                if self.connected.send_if_modified(|c| std::mem::replace(c, false)) {
+                if self
+                    .connected
+                    .send_if_modified(|c| std::mem::replace(c, false))
+                {
                     self.metrics.connected.set(0);
                     self.metrics.disconnects.inc();
                     warn!(
@@ -426,6 +446,14 @@ impl Status {
             Event::Draining => {}
         }
     }
+}
+
+/// The server URLs for logs and errors, without credentials.
+fn shown(urls: &[String]) -> String {
+    urls.iter()
+        .map(|u| redacted(u))
+        .collect::<Vec<_>>()
+        .join(",")
 }
 
 /// 64 random bits as 16 hex digits.

@@ -93,10 +93,7 @@ impl LeaseRecord {
 
 /// Ids are short and printable: they go into headers and logs.
 pub fn valid_id(id: &str) -> bool {
-    (1..=80).contains(&id.len())
-        && id
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'-')
+    (1..=80).contains(&id.len()) && id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-')
 }
 
 #[cfg(test)]
@@ -105,7 +102,15 @@ mod tests {
 
     #[test]
     fn every_channel_name_is_one_subject_token_and_one_key() {
-        let names = ["default", "cam-2.left_eye", ".", "..", "a..b", ".x.", "A_b-C"];
+        let names = [
+            "default",
+            "cam-2.left_eye",
+            ".",
+            "..",
+            "a..b",
+            ".x.",
+            "A_b-C",
+        ];
         let keys: Vec<String> = names.iter().map(|n| channel_key(n)).collect();
         for (name, key) in names.iter().zip(&keys) {
             assert!(kamen_protocol::valid_channel_name(name));

@@ -1,6 +1,9 @@
 //! Real-socket helpers shared by the relay's integration tests.
 #![allow(dead_code)] // each test binary uses a different subset
 
+mod process;
+pub use process::*;
+
 use std::future::Future;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
