@@ -424,7 +424,9 @@ impl Status {
                     }
                 }
             }
-            Event::Disconnected | Event::Closed => {
+            // Closed only follows our own shutdown (reconnection attempts never end).
+            Event::Closed | Event::Draining => {}
+            Event::Disconnected => {
                 if self
                     .connected
                     .send_if_modified(|c| std::mem::replace(c, false))
@@ -443,7 +445,6 @@ impl Status {
             Event::LameDuckMode => info!("the NATS server is shutting down (lame duck mode)"),
             Event::ServerError(err) => warn!("NATS server error: {err}"),
             Event::ClientError(err) => warn!("NATS client error: {err}"),
-            Event::Draining => {}
         }
     }
 }
