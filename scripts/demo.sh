@@ -6,6 +6,8 @@
 #   scripts/demo.sh              track camera 0
 #   scripts/demo.sh VIDEO        track a video file instead (looped), like the thesis's [mode]
 #   scripts/demo.sh --lan [...]  also let phones and other computers on the LAN open the page
+#   scripts/demo.sh --cluster N [...]  a local nats-server and N relays sharing the channel
+#                                (ports KAMEN_PORT, KAMEN_PORT+1, ...): open the page on any
 #
 # Without a camera (and without VIDEO) the relay plays kamen's generated idle animation, so the
 # page is alive anyway. KAMEN_PORT (default 8765) picks the port.
@@ -14,10 +16,22 @@ cd "$(dirname "$0")/.."
 source scripts/env.sh
 
 bind=127.0.0.1
-if [[ "${1:-}" == "--lan" ]]; then
-    bind=0.0.0.0
+relays=1
+while [[ $# -gt 0 ]]; do
+    case $1 in
+        --lan) bind=0.0.0.0 ;;
+        --cluster)
+            relays=${2:-}
+            if ! [[ "$relays" =~ ^[1-9][0-9]?$ ]]; then
+                echo "demo: --cluster takes a number of relays, 1 to 99" >&2
+                exit 1
+            fi
+            shift
+            ;;
+        *) break ;;
+    esac
     shift
-fi
+done
 video=${1:-}
 if [[ -n "$video" && ! -f "$video" ]]; then
     echo "demo: $video: no such file (give a video file, or nothing for camera 0)" >&2
@@ -25,7 +39,7 @@ if [[ -n "$video" && ! -f "$video" ]]; then
 fi
 port=${KAMEN_PORT:-8765}
 
-scripts/setup.sh
+if ((relays > 1)); then scripts/setup.sh --cluster; else scripts/setup.sh; fi
 echo "[demo] building kamen (release)"
 cargo build --release --quiet -p kamen-relay -p kamen-tracker
 scripts/build-web.sh
@@ -35,6 +49,7 @@ bin=${CARGO_TARGET_DIR:-target}/release
 KAMEN_TOKEN=$(od -An -N16 -tx1 /dev/urandom | tr -d ' \n')
 export KAMEN_TOKEN
 
+relay_pids=()
 stop() {
     local status=$?
     trap - INT TERM EXIT
@@ -43,9 +58,13 @@ stop() {
     if [[ -n "${tracker_pid:-}" ]] && kill -INT "$tracker_pid" 2>/dev/null; then
         wait "$tracker_pid" 2>/dev/null || true
     fi
-    if [[ -n "${relay_pid:-}" ]] && kill -TERM "$relay_pid" 2>/dev/null; then
-        wait "$relay_pid" 2>/dev/null || true
+    for pid in "${relay_pids[@]}"; do
+        if kill -TERM "$pid" 2>/dev/null; then wait "$pid" 2>/dev/null || true; fi
+    done
+    if [[ -n "${nats_pid:-}" ]] && kill -TERM "$nats_pid" 2>/dev/null; then
+        wait "$nats_pid" 2>/dev/null || true
     fi
+    [[ -n "${nats_dir:-}" ]] && rm -rf "$nats_dir"
     echo "[demo] stopped"
     exit "$status"
 }
@@ -56,12 +75,31 @@ trap 'exit 0' INT TERM
 # Each program in its own session: a Ctrl-C at the terminal reaches only this script, which stops
 # them in order (a signal straight from the terminal, then ours, would be the tracker's second
 # Ctrl-C, which quits without closing its websocket).
-setsid "$bin/kamen-relay" --bind "$bind" --port "$port" &
-relay_pid=$!
-for _ in $(seq 100); do
-    (exec 3<>"/dev/tcp/127.0.0.1/$port") 2>/dev/null && break
-    kill -0 "$relay_pid" 2>/dev/null || exit 1 # the relay said why
-    sleep 0.1
+cluster_args=()
+if ((relays > 1)); then
+    # One NATS with JetStream for the relays to share the channel, on a port it picks.
+    nats_dir=$(mktemp -d)
+    setsid nats-server -a 127.0.0.1 -p -1 -js -sd "$nats_dir/store" --ports_file_dir "$nats_dir" \
+        -l "$nats_dir/nats.log" &
+    nats_pid=$!
+    for _ in $(seq 100); do
+        nats_url=$(grep -o 'nats://[^"]*' "$nats_dir"/*.ports 2>/dev/null | head -1) && break
+        kill -0 "$nats_pid" 2>/dev/null || { echo "demo: nats-server did not start" >&2; exit 1; }
+        sleep 0.1
+    done
+    [[ -n "${nats_url:-}" ]] || { echo "demo: nats-server did not start" >&2; exit 1; }
+    echo "[demo] nats-server at $nats_url"
+    cluster_args=(--nats "$nats_url")
+fi
+for ((i = 0; i < relays; i++)); do
+    relay_port=$((port + i))
+    setsid "$bin/kamen-relay" --bind "$bind" --port "$relay_port" "${cluster_args[@]}" &
+    relay_pids+=($!)
+    for _ in $(seq 100); do
+        (exec 3<>"/dev/tcp/127.0.0.1/$relay_port") 2>/dev/null && break
+        kill -0 "${relay_pids[-1]}" 2>/dev/null || exit 1 # the relay said why
+        sleep 0.1
+    done
 done
 
 start_tracker() {
@@ -84,6 +122,9 @@ fi
 
 echo
 echo "[demo] open http://127.0.0.1:$port/ in a browser (Ctrl-C here stops kamen)"
+for ((i = 1; i < relays; i++)); do
+    echo "[demo]   or on relay $((i + 1)) of the cluster: http://127.0.0.1:$((port + i))/"
+done
 echo "[demo] OBS browser source: http://127.0.0.1:$port/?background=transparent&gui=0"
 echo
 
@@ -93,11 +134,13 @@ idle=0
 [[ -z "$video" ]] && ! compgen -G "/dev/video*" >/dev/null && idle=1
 while true; do
     status=0
-    wait -n "$relay_pid" "$tracker_pid" || status=$?
-    if ! kill -0 "$relay_pid" 2>/dev/null; then
-        echo "[demo] the relay stopped (status $status)" >&2
-        exit 1
-    fi
+    wait -n "${relay_pids[@]}" "$tracker_pid" || status=$?
+    for pid in "${relay_pids[@]}"; do
+        if ! kill -0 "$pid" 2>/dev/null; then
+            echo "[demo] a relay stopped (status $status)" >&2
+            exit 1
+        fi
+    done
     if ((status != 0 && !idle)) && [[ -z "$video" ]]; then
         echo "[demo] the camera could not be used"
         idle=1

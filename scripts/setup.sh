@@ -4,14 +4,18 @@
 #
 #   scripts/setup.sh          what the demo needs (build tools, OpenCV, onnxruntime, wasm)
 #   scripts/setup.sh --test   also what the tests need (Chromium, Xvfb, npm packages,
-#                             MediaPipe for the parity reference, public-domain test photos)
+#                             MediaPipe for the parity reference, public-domain test photos,
+#                             nats-server for the relay's cluster tests)
+#   scripts/setup.sh --cluster  also nats-server (for scripts/demo.sh --cluster N)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # shellcheck source=scripts/env.sh
 source scripts/env.sh
 
 want_test=0
-[[ "${1:-}" == "--test" ]] && want_test=1
+want_cluster=0
+[[ "${1:-}" == "--test" ]] && want_test=1 && want_cluster=1
+[[ "${1:-}" == "--cluster" ]] && want_cluster=1
 
 step() { printf '\033[1m[setup]\033[0m %s\n' "$*"; }
 die() { printf '[setup] error: %s\n' "$*" >&2; exit 1; }
@@ -19,6 +23,8 @@ die() { printf '[setup] error: %s\n' "$*" >&2; exit 1; }
 # --- Debian packages -------------------------------------------------------------------------
 apt_packages=(pkg-config clang libclang-dev libopencv-dev ffmpeg unzip)
 ((want_test)) && apt_packages+=(chromium xvfb xauth assimp-testmodels fonts-dejavu-core)
+# Debian 12's nats-server (2.9) with JetStream: the relay's cluster tests, demo and benchmark.
+((want_cluster)) && apt_packages+=(nats-server)
 missing=()
 for pkg in "${apt_packages[@]}"; do
     dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
