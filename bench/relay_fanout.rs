@@ -42,6 +42,9 @@ struct Cli {
     /// Servers to run, in order.
     #[arg(long, value_delimiter = ',', default_value = "thesis,kamen")]
     servers: Vec<String>,
+    /// The kamen-relay binary (another build, to compare two versions in one run).
+    #[arg(long, default_value = env!("CARGO_BIN_EXE_kamen-relay"))]
+    kamen_binary: String,
     /// Ignored: cargo passes `--bench` to bench targets.
     #[arg(long, hide = true)]
     bench: bool,
@@ -63,7 +66,7 @@ fn servers(cli: &Cli) -> anyhow::Result<Vec<Server>> {
                 name: "kamen",
                 label: "kamen-relay (Rust, tokio + axum/tungstenite, validated channels)",
                 command: vec![
-                    env!("CARGO_BIN_EXE_kamen-relay").into(),
+                    cli.kamen_binary.clone(),
                     "--token".into(),
                     TOKEN.into(),
                     "--web-root".into(),

@@ -27,6 +27,10 @@ use crate::metrics::Role;
 use crate::session;
 use crate::state::{AppState, ConnectionInfo};
 
+/// A subscriber sends pongs and closes only; tungstenite zero-fills this much of its read
+/// buffer at every read attempt (one per frame delivered), so it is kept small.
+const SUBSCRIBER_READ_BUFFER: usize = 256;
+
 /// How long a new subscriber waits for its channel's link to read the cluster's state (NATS
 /// being slow or away, it starts without).
 const LINK_READY_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
@@ -310,7 +314,7 @@ async fn subscribe(
         app,
         ws,
         Some(conn.permit),
-        4096,
+        SUBSCRIBER_READ_BUFFER,
         move |socket, app| async move {
             let sub = app.channels.subscribe(&channel);
             // In a cluster: the channel's publisher elsewhere and its latest frame, first.

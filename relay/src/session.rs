@@ -1,6 +1,7 @@
 //! What happens on an accepted websocket: publishers, subscribers and legacy clients.
 
 use std::sync::Arc;
+use std::task::Poll;
 use std::time::Duration;
 
 use axum::Error as AxumError;
@@ -485,7 +486,14 @@ impl Outbox {
             }
             ws.flush().await
         };
-        match timeout(self.slow_timeout, write).await {
+        tokio::pin!(write);
+        // Nearly always the socket takes it at once: the slow-subscriber timer is armed only for
+        // a write that has to wait (a timer per delivery is a measurable cost at N = 1000).
+        let written = match std::future::poll_fn(|cx| Poll::Ready(write.as_mut().poll(cx))).await {
+            Poll::Ready(result) => Ok(result),
+            Poll::Pending => timeout(self.slow_timeout, write).await,
+        };
+        match written {
             Ok(Ok(())) => {
                 self.messages_out.inc_by(n);
                 Ok(())
