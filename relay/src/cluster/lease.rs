@@ -221,8 +221,7 @@ impl Keeper {
             }
             if let Some(holder) = self.renew().await {
                 warn!(
-                    "publisher {holder} (on another relay) holds channel {:?} now: closing the \
-                     one here",
+                    "publisher {holder} holds channel {:?} now: closing the one here",
                     self.channel
                 );
                 self.cluster.metrics.leases_lost.inc();

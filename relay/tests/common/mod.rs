@@ -2,6 +2,7 @@
 #![allow(dead_code)] // each test binary uses a different subset
 
 mod process;
+#[allow(unused_imports)] // not every test binary runs programs
 pub use process::*;
 
 use std::future::Future;
