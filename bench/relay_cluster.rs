@@ -14,7 +14,9 @@ use std::process::{Child, Command, Stdio};
 
 use anyhow::{Context, bail};
 use clap::Parser;
-use relay_common::{P99_BOUND_MS, Plan, TOKEN, free_port, measure, merge, stop, wait_for_port};
+use relay_common::{
+    P99_BOUND_MS, Plan, RunArgs, TOKEN, free_port, measure, merge, stop, wait_for_port,
+};
 use serde_json::json;
 
 #[derive(Parser)]
@@ -25,18 +27,8 @@ struct Cli {
     /// Numbers of relays sharing the channel through NATS (0 = one relay without NATS).
     #[arg(long, value_delimiter = ',', default_value = "0,1,2,3")]
     relays: Vec<usize>,
-    /// Measured seconds per run.
-    #[arg(long, default_value_t = 10)]
-    seconds: u64,
-    /// Publisher rate (frames per second).
-    #[arg(long, default_value_t = 60)]
-    rate: u64,
-    /// Threads the subscribers are spread over (each at most one core).
-    #[arg(long, default_value_t = 1)]
-    client_threads: usize,
-    /// Ignored: cargo passes `--bench` to bench targets.
-    #[arg(long, hide = true)]
-    bench: bool,
+    #[command(flatten)]
+    run: RunArgs,
 }
 
 /// The processes of one configuration, stopped when dropped.
@@ -147,7 +139,7 @@ fn main() -> anyhow::Result<()> {
         "{}",
         json!({
             "bench": "relay_cluster_summary",
-            "rate_hz": cli.rate,
+            "rate_hz": cli.run.rate,
             "nothing_lost_and_in_order": all_delivered,
             "p99_bound_ms": P99_BOUND_MS,
             "held_p99_bound": held,
@@ -170,9 +162,9 @@ fn run(n: usize, relays: usize, cli: &Cli) -> anyhow::Result<serde_json::Value> 
         subscribers: (0..n).map(|i| url(i % count, "/ws/sub/bench")).collect(),
         publisher: url(0, &format!("/ws/pub/bench?token={TOKEN}")),
         pids,
-        rate: cli.rate,
-        seconds: cli.seconds,
-        client_threads: cli.client_threads,
+        rate: cli.run.rate,
+        seconds: cli.run.seconds,
+        client_threads: cli.run.client_threads,
     })?;
     drop(cluster);
     let mut result = outcome.delivery(|_| true);
@@ -197,8 +189,8 @@ fn run(n: usize, relays: usize, cli: &Cli) -> anyhow::Result<serde_json::Value> 
             "bench": "relay_cluster",
             "relays": count,
             "nats": relays > 0,
-            "rate_hz": cli.rate,
-            "seconds": cli.seconds,
+            "rate_hz": cli.run.rate,
+            "seconds": cli.run.seconds,
             "frame_bytes": outcome.frame_bytes,
             "relays_cpu_pct": outcome.share_pct(relays_cpu),
             "relays_cpu_us_per_delivery": (relays_cpu * 1e6 / received as f64 * 100.0).round() / 100.0,

@@ -28,6 +28,23 @@ pub const TOKEN: &str = "bench-token";
 /// Latency bound a server must hold (with no loss) to "hold" a given N.
 pub const P99_BOUND_MS: f64 = 10.0;
 
+/// How each run is driven (flattened into each benchmark's command line).
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// Measured seconds per run.
+    #[arg(long, default_value_t = 10)]
+    pub seconds: u64,
+    /// Publisher rate (frames per second).
+    #[arg(long, default_value_t = 60)]
+    pub rate: u64,
+    /// Threads the subscribers are spread over (each at most one core).
+    #[arg(long, default_value_t = 1)]
+    pub client_threads: usize,
+    /// Ignored: cargo passes `--bench` to bench targets.
+    #[arg(long, hide = true)]
+    pub bench: bool,
+}
+
 /// One measured run: who subscribes where, who publishes where, whose CPU to count.
 pub struct Plan {
     /// One websocket URL per subscriber.

@@ -12,7 +12,9 @@ use std::process::{Command, Stdio};
 
 use anyhow::{Context, bail};
 use clap::Parser;
-use relay_common::{P99_BOUND_MS, Plan, TOKEN, free_port, measure, merge, stop, wait_for_port};
+use relay_common::{
+    P99_BOUND_MS, Plan, RunArgs, TOKEN, free_port, measure, merge, stop, wait_for_port,
+};
 use serde_json::json;
 
 #[derive(Parser)]
@@ -24,15 +26,8 @@ struct Cli {
         default_value = "100,200,300,500,700,1000"
     )]
     subscribers: Vec<usize>,
-    /// Measured seconds per run.
-    #[arg(long, default_value_t = 10)]
-    seconds: u64,
-    /// Publisher rate (frames per second).
-    #[arg(long, default_value_t = 60)]
-    rate: u64,
-    /// Threads the subscribers are spread over (each at most one core).
-    #[arg(long, default_value_t = 1)]
-    client_threads: usize,
+    #[command(flatten)]
+    run: RunArgs,
     /// Python interpreter with `websockets` installed, for the thesis baseline.
     #[arg(long)]
     python: Option<String>,
@@ -45,9 +40,6 @@ struct Cli {
     /// The kamen-relay binary (another build, to compare two versions in one run).
     #[arg(long, default_value = env!("CARGO_BIN_EXE_kamen-relay"))]
     kamen_binary: String,
-    /// Ignored: cargo passes `--bench` to bench targets.
-    #[arg(long, hide = true)]
-    bench: bool,
 }
 
 struct Server {
@@ -137,7 +129,7 @@ fn main() -> anyhow::Result<()> {
         "{}",
         json!({
             "bench": "relay_fanout_summary",
-            "rate_hz": cli.rate,
+            "rate_hz": cli.run.rate,
             "p99_bound_ms": P99_BOUND_MS,
             "largest_n_held": held,
             "ratio_kamen_over_thesis": ratio,
@@ -169,9 +161,9 @@ fn run(server: &Server, n: usize, cli: &Cli) -> anyhow::Result<serde_json::Value
             subscribers: vec![format!("{base}{}", server.sub_path); n],
             publisher: format!("{base}{}", server.pub_path),
             pids: vec![child.id()],
-            rate: cli.rate,
-            seconds: cli.seconds,
-            client_threads: cli.client_threads,
+            rate: cli.run.rate,
+            seconds: cli.run.seconds,
+            client_threads: cli.run.client_threads,
         })
     });
     stop(&mut child);
@@ -183,8 +175,8 @@ fn run(server: &Server, n: usize, cli: &Cli) -> anyhow::Result<serde_json::Value
         "bench": "relay_fanout",
         "server": server.name,
         "label": server.label,
-        "rate_hz": cli.rate,
-        "seconds": cli.seconds,
+        "rate_hz": cli.run.rate,
+        "seconds": cli.run.seconds,
         "frame_bytes": outcome.frame_bytes,
         "server_cpu_pct": outcome.share_pct(cpu_s),
         // The server's whole cost (its threads and the kernel's work for its sockets) per

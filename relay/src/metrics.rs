@@ -1,5 +1,6 @@
 //! Prometheus metrics (`GET /metrics`, OpenMetrics text).
 
+use kamen_protocol::ProtocolError;
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
@@ -121,10 +122,7 @@ impl NatsMetrics {
         for reason in NATS_DROPPED {
             self.dropped.get_or_create_owned(&ReasonLabel { reason });
         }
-        for reason in kamen_protocol::ProtocolError::REASONS
-            .into_iter()
-            .chain(NATS_REJECTED)
-        {
+        for reason in ProtocolError::REASONS.into_iter().chain(NATS_REJECTED) {
             self.rejected.get_or_create_owned(&ReasonLabel { reason });
         }
     }
@@ -139,9 +137,9 @@ impl NatsMetrics {
     }
 }
 
-/// Every `reason` label of `kamen_relay_rejected`: listed so that each series exists (at 0) from
-/// the start, as dashboards and alerts expect.
-const REJECTED: [&str; 20] = [
+/// The `reason` labels of `kamen_relay_rejected`, with [`ProtocolError::REASONS`]: listed so that
+/// each series exists (at 0) from the start, as dashboards and alerts expect.
+const REJECTED: [&str; 12] = [
     // Refused before or at the websocket handshake (or any HTTP request, for `host`).
     "connection_limit",
     "host",
@@ -153,18 +151,14 @@ const REJECTED: [&str; 20] = [
     "subscriber_unauthorized",
     "publisher_busy",
     "bad_session",
-    // A publisher's message (`kamen_protocol::ProtocolError::reason`, plus the transport's).
-    "too_large",
-    "json",
-    "schema",
-    "duplicate_key",
-    "reserved_type",
-    "structure",
-    "version",
-    "range",
+    // A publisher's message the websocket layer refuses (the protocol's reasons come after).
     "binary",
     "utf8",
 ];
+
+fn rejected_reasons() -> impl Iterator<Item = &'static str> {
+    REJECTED.into_iter().chain(ProtocolError::REASONS)
+}
 const DROPPED: [&str; 2] = ["rate_limit", "lagged"];
 const CLOSED: [&str; 3] = ["idle_timeout", "slow_subscriber", "taken_over"];
 const ROLES: [Role; 3] = [Role::Publisher, Role::Subscriber, Role::Legacy];
@@ -263,12 +257,13 @@ impl Metrics {
                 m.messages_out.get_or_create_owned(&label);
             }
         }
-        for (family, reasons) in [
-            (&m.rejected, &REJECTED[..]),
-            (&m.dropped, &DROPPED[..]),
-            (&m.closed, &CLOSED[..]),
-        ] {
-            for &reason in reasons {
+        let reasons = [
+            (&m.rejected, rejected_reasons().collect::<Vec<_>>()),
+            (&m.dropped, DROPPED.to_vec()),
+            (&m.closed, CLOSED.to_vec()),
+        ];
+        for (family, reasons) in reasons {
+            for reason in reasons {
                 family.get_or_create_owned(&ReasonLabel { reason });
             }
         }
@@ -311,7 +306,10 @@ impl Metrics {
     }
 
     pub fn rejected(&self, reason: &'static str) {
-        debug_assert!(REJECTED.contains(&reason), "unlisted reason {reason}");
+        debug_assert!(
+            rejected_reasons().any(|r| r == reason),
+            "unlisted reason {reason}"
+        );
         self.rejected.get_or_create(&ReasonLabel { reason }).inc();
     }
 
@@ -361,11 +359,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn every_message_rejection_of_the_protocol_is_a_listed_reason() {
-        for reason in kamen_protocol::ProtocolError::REASONS {
-            assert!(REJECTED.contains(&reason), "{reason}");
-        }
+    fn every_reason_series_exists_from_the_start() {
         let text = Metrics::default().encode();
+        for reason in rejected_reasons() {
+            let series = format!("kamen_relay_rejected_total{{reason=\"{reason}\"}} 0");
+            assert!(text.contains(&series), "{series}");
+        }
         assert!(text.contains("kamen_relay_rejected_total{reason=\"duplicate_key\"} 0"));
         assert!(!text.contains("nats"), "no cluster series on a relay alone");
         let text = Metrics::new(true).encode();

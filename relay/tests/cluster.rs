@@ -91,16 +91,7 @@ async fn subscribers_on_every_relay_get_every_frame_in_order() {
         .collect();
     let readers: Vec<_> = subs
         .into_iter()
-        .map(|mut ws| {
-            tokio::spawn(async move {
-                assert_eq!(next_json(&mut ws).await["type"], "publisher_back");
-                let mut got = Vec::new();
-                while got.len() < 300 {
-                    got.push(next_text(&mut ws).await);
-                }
-                got
-            })
-        })
+        .map(|ws| read_after_back(ws, 300))
         .collect();
     for text in &sent {
         send(&mut publisher, text.clone()).await;

@@ -23,18 +23,7 @@ async fn delivers_every_frame_in_order_to_many_subscribers_byte_for_byte() {
         .collect();
     let readers: Vec<_> = subs
         .into_iter()
-        .map(|mut ws| {
-            tokio::spawn(async move {
-                let back: serde_json::Value =
-                    serde_json::from_str(&next_text(&mut ws).await).unwrap();
-                assert_eq!(back["type"], "publisher_back");
-                let mut got = Vec::new();
-                while got.len() < 400 {
-                    got.push(next_text(&mut ws).await);
-                }
-                got
-            })
-        })
+        .map(|ws| read_after_back(ws, 400))
         .collect();
     for text in &sent {
         send(&mut publisher, text.clone()).await;

@@ -204,6 +204,19 @@ where
     }
 }
 
+/// A task reading `publisher_back`, then `frames` texts, returned.
+pub fn read_after_back(mut ws: Ws, frames: usize) -> tokio::task::JoinHandle<Vec<String>> {
+    tokio::spawn(async move {
+        let back: serde_json::Value = serde_json::from_str(&next_text(&mut ws).await).unwrap();
+        assert_eq!(back["type"], "publisher_back");
+        let mut got = Vec::with_capacity(frames);
+        while got.len() < frames {
+            got.push(next_text(&mut ws).await);
+        }
+        got
+    })
+}
+
 /// Reads until the close frame and returns it (code, reason); text before it is returned too.
 pub async fn close_frame<S>(ws: &mut WebSocketStream<S>) -> (u16, String, Vec<String>)
 where

@@ -146,25 +146,20 @@ pub struct NatsServer {
 impl NatsServer {
     /// Starts one on a port it picks itself, with `extra` arguments (e.g. `--auth T`).
     pub fn start(extra: &[&str]) -> NatsServer {
-        let dir = scratch_dir(&format!("nats-{}", unique()));
-        let extra: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
-        let child = spawn_nats(&dir, "-1", &extra);
-        let port = read_port(&dir, &child);
-        let server = NatsServer {
-            child: Some(child),
-            port,
-            extra,
-            dir,
-        };
-        server.wait_until_up();
-        server
+        Self::launch(None, extra)
     }
 
     /// Starts one on `port` (chosen by the test, e.g. one nothing listens on yet).
     pub fn start_on(port: u16, extra: &[&str]) -> NatsServer {
+        Self::launch(Some(port), extra)
+    }
+
+    fn launch(port: Option<u16>, extra: &[&str]) -> NatsServer {
         let dir = scratch_dir(&format!("nats-{}", unique()));
         let extra: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
-        let child = spawn_nats(&dir, &port.to_string(), &extra);
+        let requested = port.map_or("-1".to_owned(), |p| p.to_string());
+        let child = spawn_nats(&dir, &requested, &extra);
+        let port = port.unwrap_or_else(|| read_port(&dir, &child));
         let server = NatsServer {
             child: Some(child),
             port,
