@@ -307,7 +307,13 @@ fn the_fixture_is_the_trackers_full_output() {
         .collect();
     let in_order = |w: &[FaceFrame]| w[0].source != w[1].source || w[0].seq < w[1].seq;
     assert!(frames.windows(2).all(in_order));
-    assert_eq!(frames.iter().filter(|f| f.source != frames[0].source).count(), 13);
+    assert_eq!(
+        frames
+            .iter()
+            .filter(|f| f.source != frames[0].source)
+            .count(),
+        13
+    );
     let full = frames
         .iter()
         .filter(|f| f.face && f.head.is_some() && f.legacy.is_some());
