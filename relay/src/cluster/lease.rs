@@ -234,9 +234,7 @@ impl Keeper {
 
     /// Writes the lease again; the id of the publisher that holds it when another one does.
     async fn renew(&mut self) -> Option<String> {
-        let Some(stores) = self.cluster.stores().filter(|_| self.cluster.connected()) else {
-            return None;
-        };
+        let stores = self.cluster.stores().filter(|_| self.cluster.connected())?;
         let value = self.record.to_bytes();
         let attempt = match self.held {
             Some(revision) => match stores.leases.update(&self.key, value, revision).await {
