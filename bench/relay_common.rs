@@ -79,6 +79,8 @@ pub struct SubscriberResult {
     pub received: u64,
     pub out_of_order: u64,
     pub latencies_us: Vec<u32>,
+    /// The server closed it (e.g. as a slow subscriber): what it did not get is lost.
+    pub closed: bool,
 }
 
 impl Outcome {
@@ -109,6 +111,7 @@ impl Outcome {
             "received": received,
             "lost": expected - received.min(expected),
             "out_of_order": picked.iter().map(|r| r.out_of_order).sum::<u64>(),
+            "closed_by_server": picked.iter().filter(|r| r.closed).count(),
             "p50_ms": pct(0.50),
             "p90_ms": pct(0.90),
             "p99_ms": pct(0.99),
@@ -312,6 +315,7 @@ where
         received: 0,
         out_of_order: 0,
         latencies_us: Vec::with_capacity((last - FIRST_MEASURED + 1) as usize),
+        closed: false,
     };
     let mut is_warm = false;
     let mut previous = 0;
@@ -326,8 +330,11 @@ where
         let text = match message {
             Some(Ok(Message::Text(text))) => text,
             Some(Ok(_)) => continue,
-            Some(Err(err)) => bail!("subscriber: {err}"),
-            None => break,
+            // Dropped by the server (a slow subscriber): counted, the run goes on.
+            Some(Err(_)) | None => {
+                result.closed = true;
+                break;
+            }
         };
         let now = now_us();
         // Control messages (kamen's welcome, publisher_back) carry no seq.
