@@ -515,9 +515,11 @@ async fn nats_authentication_is_used_and_its_failure_is_one_line() {
     );
     let a = cluster_member(&nats, &["--nats-token", "nats-secret"]);
     let b = cluster_member_at(&format!("nats://nats-secret@127.0.0.1:{}", nats.port), &[]);
-    let (mut sub, _) = subscriber(&b, "auth").await;
+    let (mut sub, welcome) = subscriber(&b, "auth").await;
+    assert_eq!(welcome["publisher"], false);
     let mut publisher = publisher(&a, "auth").await;
     send(&mut publisher, frame(1)).await;
-    assert_eq!(next_json(&mut sub).await["type"], "publisher_back");
+    let first = next_text(&mut sub).await;
+    assert!(first.contains("publisher_back"), "{first}");
     assert_eq!(seq_of(&next_text(&mut sub).await), 1);
 }

@@ -162,10 +162,24 @@ impl Runner {
         }
     }
 
-    /// Reads who holds the channel (and, with `latest`, its latest frame) from the buckets.
+    /// Reads who holds the channel (and, with `latest`, its latest frame) from the buckets. The
+    /// frame is read first: a publisher that stored it and still holds the lease read after is
+    /// announced before the frame is handed on, as its live frames would be.
     async fn sync(&mut self, latest: bool) {
         let Some(stores) = self.cluster.stores() else {
             return;
+        };
+        let stored = if latest && !self.channel.has_local_publisher() {
+            // The stored message itself, with its headers: it passes the checks a live one does.
+            let subject = wire::frames_subject(&self.key);
+            stores
+                .latest
+                .stream
+                .direct_get_last_for_subject(subject)
+                .await
+                .ok()
+        } else {
+            None
         };
         match stores.leases.entry(&self.key).await {
             Ok(entry) => {
@@ -178,23 +192,14 @@ impl Runner {
             }
             Err(err) => debug!("lease of {:?} not read: {err}", self.channel.name()),
         }
-        if !latest || self.channel.has_local_publisher() {
-            return;
-        }
-        // The stored message itself, with its headers: it passes the checks a live one does.
-        let subject = wire::frames_subject(&self.key);
-        let Ok(stored) = stores
-            .latest
-            .stream
-            .direct_get_last_for_subject(subject)
-            .await
-        else {
+        let Some(stored) = stored else {
             return;
         };
-        if self
-            .channel
-            .latest()
-            .is_some_and(|l| l.as_bytes() == stored.payload)
+        if self.channel.has_local_publisher()
+            || self
+                .channel
+                .latest()
+                .is_some_and(|l| l.as_bytes() == stored.payload)
         {
             return;
         }
