@@ -7,6 +7,7 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use clap::Parser;
 
+use crate::host::{AllowedHost, parse_allowed_host};
 use crate::origin::{Origin, parse_origin};
 
 /// The repository root (this crate's parent), for the demo's default paths.
@@ -63,6 +64,11 @@ pub struct Args {
     /// Extra browser origin allowed to open websockets, e.g. http://studio.local:8080 (repeatable).
     #[arg(long = "allow-origin", value_name = "ORIGIN")]
     pub allow_origins: Vec<String>,
+    /// Another name requests may address this relay by (the `Host` header), e.g. studio.local or
+    /// a reverse proxy's public name (repeatable). Loopback, this machine's address the request
+    /// came in on and the hosts of --allow-origin need none.
+    #[arg(long = "allow-host", value_name = "NAME")]
+    pub allow_hosts: Vec<String>,
     /// PEM certificate chain: serve https:// and wss:// (with --tls-key).
     #[arg(long, value_name = "FILE", requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
@@ -100,6 +106,53 @@ pub struct Args {
     /// A subscriber that accepts no data for this long (its socket stays full) is closed.
     #[arg(long, default_value = "5s", value_parser = humantime::parse_duration, value_name = "DURATION")]
     pub slow_subscriber_timeout: Duration,
+    #[command(flatten)]
+    pub nats: NatsArgs,
+}
+
+/// Joining other relays through NATS (see the README's deployment section).
+#[derive(Debug, Clone, clap::Args)]
+pub struct NatsArgs {
+    /// Join a cluster of relays through these NATS servers (nats:// or tls://, comma-separated);
+    /// without it the relay runs alone.
+    #[arg(
+        long = "nats",
+        env = "KAMEN_NATS",
+        value_delimiter = ',',
+        value_name = "URL[,URL…]"
+    )]
+    pub nats_urls: Vec<String>,
+    /// NATS credentials file (JWT and NKey seed, as `nsc` writes it).
+    #[arg(long = "nats-creds", value_name = "FILE", requires = "nats_urls")]
+    pub nats_creds: Option<PathBuf>,
+    /// NATS token (a server started with --auth).
+    #[arg(
+        long = "nats-token",
+        env = "KAMEN_NATS_TOKEN",
+        hide_env_values = true,
+        value_name = "T",
+        requires = "nats_urls"
+    )]
+    pub nats_token: Option<String>,
+    /// Also trust the CA certificate(s) in this PEM file for tls:// servers.
+    #[arg(long = "nats-ca", value_name = "FILE", requires = "nats_urls")]
+    pub nats_ca: Option<PathBuf>,
+    /// Client certificate (PEM) for servers that verify clients (with --nats-key).
+    #[arg(long = "nats-cert", value_name = "FILE", requires_all = ["nats_urls", "nats_key"])]
+    pub nats_cert: Option<PathBuf>,
+    /// Private key (PEM) of --nats-cert.
+    #[arg(long = "nats-key", value_name = "FILE", requires = "nats_cert")]
+    pub nats_key: Option<PathBuf>,
+    /// Start even when NATS cannot be reached (serve alone, join once it can).
+    #[arg(long = "nats-optional", requires = "nats_urls")]
+    pub nats_optional: bool,
+    /// How long a publisher's lease outlives its relay: a killed relay's channels are free
+    /// after this. Every relay of a cluster uses the value of whichever created the bucket.
+    #[arg(long = "nats-lease-ttl", default_value = "10s", value_parser = humantime::parse_duration, value_name = "DURATION")]
+    pub nats_lease_ttl: Duration,
+    /// Copies of the lease and latest-frame buckets in a NATS cluster (when creating them).
+    #[arg(long = "nats-replicas", default_value_t = 1, value_name = "N", value_parser = clap::value_parser!(u8).range(1..=5))]
+    pub nats_replicas: u8,
 }
 
 /// Everything the server needs, resolved and checked (files read, defaults filled in).
@@ -116,10 +169,28 @@ pub struct Settings {
     pub publish_token_generated: bool,
     pub subscriber_token: Option<String>,
     pub allow_origins: Vec<Origin>,
+    /// `--allow-host` names and the hosts of `--allow-origin`.
+    pub allow_hosts: Vec<AllowedHost>,
     pub tls: Option<TlsFiles>,
     pub legacy: bool,
     pub allow_takeover: bool,
     pub limits: Limits,
+    /// `--nats`: the cluster to join.
+    pub nats: Option<NatsSettings>,
+}
+
+#[derive(Debug, Clone)]
+pub struct NatsSettings {
+    pub urls: Vec<String>,
+    pub creds: Option<PathBuf>,
+    pub token: Option<String>,
+    /// `nats://user:password@host` (async-nats reads no credentials from URLs itself).
+    pub user_password: Option<(String, String)>,
+    pub ca: Option<PathBuf>,
+    pub client_cert: Option<(PathBuf, PathBuf)>,
+    pub optional: bool,
+    pub lease_ttl: Duration,
+    pub replicas: u8,
 }
 
 #[derive(Debug, Clone)]
@@ -152,7 +223,7 @@ impl Args {
             .subscriber_token
             .map(|t| non_empty(t, "--subscriber-token"))
             .transpose()?;
-        let allow_origins = self
+        let allow_origins: Vec<Origin> = self
             .allow_origins
             .iter()
             .map(|o| {
@@ -161,6 +232,18 @@ impl Args {
                 })
             })
             .collect::<anyhow::Result<_>>()?;
+        let mut allow_hosts = self
+            .allow_hosts
+            .iter()
+            .map(|h| parse_allowed_host(h).with_context(|| format!("--allow-host {h:?}")))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        for origin in &allow_origins {
+            let host = parse_allowed_host(origin.host())
+                .with_context(|| format!("--allow-origin host {:?}", origin.host()))?;
+            if !allow_hosts.contains(&host) {
+                allow_hosts.push(host);
+            }
+        }
         let repo = repo_root();
         let avatar_dirs = if self.avatars.is_empty() {
             vec![repo.join("assets/avatars")]
@@ -180,6 +263,7 @@ impl Args {
         if self.idle_timeout <= self.ping_interval {
             bail!("--idle-timeout must be longer than --ping-interval");
         }
+        let nats = self.nats.resolve()?;
         Ok(Settings {
             bind: self.bind,
             port: self.port,
@@ -195,6 +279,7 @@ impl Args {
             publish_token_generated,
             subscriber_token,
             allow_origins,
+            allow_hosts,
             tls: self
                 .tls_cert
                 .zip(self.tls_key)
@@ -211,7 +296,67 @@ impl Args {
                 idle_timeout: self.idle_timeout,
                 slow_subscriber_timeout: self.slow_subscriber_timeout,
             },
+            nats,
         })
+    }
+}
+
+impl NatsArgs {
+    fn resolve(self) -> anyhow::Result<Option<NatsSettings>> {
+        let urls: Vec<String> = self
+            .nats_urls
+            .iter()
+            .map(|u| u.trim().to_owned())
+            .filter(|u| !u.is_empty())
+            .collect();
+        if urls.is_empty() {
+            return Ok(None);
+        }
+        let mut token = self
+            .nats_token
+            .map(|t| non_empty(t, "--nats-token"))
+            .transpose()?;
+        let mut user_password = None;
+        for url in &urls {
+            let addr = url.parse::<async_nats::ServerAddr>().map_err(|e| {
+                anyhow::anyhow!("--nats {:?} is not a NATS URL: {e}", redacted(url))
+            })?;
+            match (addr.username(), addr.password()) {
+                (Some(user), Some(password)) => {
+                    user_password.get_or_insert((user.to_owned(), password.to_owned()));
+                }
+                (Some(url_token), None) => {
+                    token.get_or_insert(url_token.to_owned());
+                }
+                _ => {}
+            }
+        }
+        if self.nats_lease_ttl < Duration::from_secs(1) {
+            bail!("--nats-lease-ttl must be at least 1s");
+        }
+        Ok(Some(NatsSettings {
+            urls,
+            creds: self.nats_creds,
+            token,
+            user_password,
+            ca: self.nats_ca,
+            client_cert: self.nats_cert.zip(self.nats_key),
+            optional: self.nats_optional,
+            lease_ttl: self.nats_lease_ttl,
+            replicas: self.nats_replicas,
+        }))
+    }
+}
+
+/// A URL as it may be shown: credentials in it replaced by `***`.
+pub fn redacted(url: &str) -> String {
+    let Some((scheme, rest)) = url.split_once("://") else {
+        return url.to_owned();
+    };
+    let authority_end = rest.find('/').unwrap_or(rest.len());
+    match rest[..authority_end].rfind('@') {
+        Some(at) => format!("{scheme}://***{}", &rest[at..]),
+        None => url.to_owned(),
     }
 }
 
@@ -305,5 +450,29 @@ mod tests {
         .unwrap();
         assert_eq!(s.limits.handshake_timeout, Duration::from_millis(250));
         assert_eq!(s.avatar_dirs, [PathBuf::from("a"), PathBuf::from("b")]);
+    }
+
+    #[test]
+    fn nats_urls_and_their_credentials() {
+        assert!(parse(&[]).unwrap().nats.is_none() || std::env::var_os("KAMEN_NATS").is_some());
+        let s = parse(&["--nats", "nats://a:4222, tls://u:p@b:4222,nats://tok@c"]).unwrap();
+        let nats = s.nats.unwrap();
+        assert_eq!(nats.urls.len(), 3);
+        assert_eq!(nats.user_password, Some(("u".into(), "p".into())));
+        assert_eq!(nats.token.as_deref(), Some("tok"));
+        assert_eq!(nats.lease_ttl, Duration::from_secs(10));
+        let s = parse(&["--nats", "nats://tok@c", "--nats-token", "flag"]).unwrap();
+        assert_eq!(
+            s.nats.unwrap().token.as_deref(),
+            Some("flag"),
+            "the flag wins"
+        );
+        assert_eq!(redacted("tls://u:p@b:4222/x"), "tls://***@b:4222/x");
+        assert_eq!(redacted("nats://b:4222"), "nats://b:4222");
+        let err = parse(&["--nats", "nats://a", "--nats-lease-ttl", "500ms"]).unwrap_err();
+        assert_eq!(err.to_string(), "--nats-lease-ttl must be at least 1s");
+        assert!(parse(&["--nats-optional"]).is_err(), "needs --nats");
+        assert!(parse(&["--nats", "nats://a", "--nats-cert", "c.pem"]).is_err());
+        assert!(parse(&["--nats", "nats://a", "--nats-replicas", "0"]).is_err());
     }
 }

@@ -6,6 +6,7 @@ use std::sync::Arc;
 use axum::extract::ws::{WebSocket, WebSocketUpgrade};
 use axum::extract::{FromRequestParts, Path, Query, Request, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{MethodRouter, get};
 use axum::{Extension, Json, Router};
@@ -17,12 +18,22 @@ use tower::ServiceExt;
 use tower_http::services::{ServeDir, ServeFile};
 use tracing::warn;
 
+use crate::cluster::Claim;
 use crate::config::Settings;
 use crate::files;
+use crate::host::Verdict;
 use crate::limits::ConnectionPermit;
 use crate::metrics::Role;
 use crate::session;
 use crate::state::{AppState, ConnectionInfo};
+
+/// A subscriber sends pongs and closes only; tungstenite zero-fills this much of its read
+/// buffer at every read attempt (one per frame delivered), so it is kept small.
+const SUBSCRIBER_READ_BUFFER: usize = 256;
+
+/// How long a new subscriber waits for its channel's link to read the cluster's state (NATS
+/// being slow or away, it starts without).
+const LINK_READY_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
 
 /// Shown for every page while the animator has not been built.
 pub const ANIMATOR_MISSING: &str = "animator not built: run scripts/build-web.sh";
@@ -47,7 +58,41 @@ pub fn router(app: AppState) -> Router {
     if app.settings.legacy {
         router = router.route("/", get(legacy_or_index));
     }
-    router.fallback(web_root).with_state(app)
+    router
+        .fallback(web_root)
+        .layer(middleware::from_fn_with_state(app.clone(), check_host))
+        .with_state(app)
+}
+
+/// Every route, websockets included, answers only to this relay's own names (see `host.rs`).
+async fn check_host(
+    State(app): State<AppState>,
+    Extension(conn): Extension<ConnectionInfo>,
+    request: Request,
+    next: Next,
+) -> Response {
+    match app
+        .hosts
+        .check(request.uri(), request.headers(), conn.local.ip())
+    {
+        Verdict::Serve => next.run(request).await,
+        Verdict::Refuse { host, log } => {
+            if log {
+                warn!(
+                    "refused a request for host {host:?} from {} (a DNS rebinding attempt, or \
+                     a name of this machine: then start the relay with --allow-host {host}); \
+                     further refusals of it are only counted",
+                    conn.peer
+                );
+            }
+            refused(
+                &app,
+                StatusCode::MISDIRECTED_REQUEST,
+                "host",
+                "this relay does not answer to that host name (see kamen-relay --allow-host)",
+            )
+        }
+    }
 }
 
 #[derive(Debug, Deserialize)]
@@ -66,13 +111,16 @@ fn valid_session(id: &str) -> bool {
             .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
 
-/// The token from `Authorization: Bearer …`, else from `?token=`.
+/// The token from `Authorization: Bearer …` (the scheme in any case, RFC 7235), else from
+/// `?token=`.
 fn presented_token<'a>(headers: &'a HeaderMap, query: &'a WsQuery) -> Option<&'a str> {
     headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-        .map(str::trim)
+        .and_then(|v| {
+            let (scheme, token) = v.trim_start().split_once(' ')?;
+            scheme.eq_ignore_ascii_case("bearer").then(|| token.trim())
+        })
         .or(query.token.as_deref())
 }
 
@@ -93,7 +141,13 @@ fn refused(app: &AppState, status: StatusCode, reason: &'static str, message: &s
 
 /// Checks shared by both websocket endpoints: the page's origin and the channel name.
 fn check_websocket(app: &AppState, headers: &HeaderMap, channel: &str) -> Result<(), Response> {
-    if !crate::origin::allowed(headers, app.tls(), &app.settings.allow_origins) {
+    let settings = &app.settings;
+    if !crate::origin::allowed(
+        headers,
+        app.tls(),
+        &settings.allow_origins,
+        &settings.allow_hosts,
+    ) {
         let origin = headers
             .get(header::ORIGIN)
             .and_then(|o| o.to_str().ok())
@@ -195,20 +249,43 @@ async fn publish(
         move |socket, app| async move {
             let force = app.settings.allow_takeover;
             let session_id = session_id.as_deref();
+            if app
+                .channels
+                .may_publish(&channel, session_id, force)
+                .is_err()
+            {
+                return refuse_busy(app, socket, &channel, "").await;
+            }
+            // In a cluster, the channel's lease first: one publisher across all relays.
+            let lease = match &app.cluster {
+                None => None,
+                Some(cluster) => match cluster
+                    .claim(&channel, session_id, replaceable, force)
+                    .await
+                {
+                    Claim::Granted(lease) => Some(lease),
+                    Claim::Busy => {
+                        return refuse_busy(app, socket, &channel, " on another relay").await;
+                    }
+                },
+            };
             match app
                 .channels
                 .publish(&channel, session_id, replaceable, force)
             {
-                Ok(publisher) => session::publisher(socket, app, publisher).await,
-                Err(_busy) => {
-                    app.metrics.rejected("publisher_busy");
-                    warn!("refused a second publisher on channel {channel:?}");
-                    let reason = format!("channel {channel:?} already has a publisher");
-                    session::refuse(socket, session::POLICY, reason).await;
-                }
+                Ok(publisher) => session::publisher(socket, app, publisher, lease).await,
+                // Another publisher got here while the lease was asked for.
+                Err(_busy) => refuse_busy(app, socket, &channel, "").await,
             }
         },
     )
+}
+
+async fn refuse_busy(app: AppState, socket: WebSocket, channel: &str, elsewhere: &str) {
+    app.metrics.rejected("publisher_busy");
+    warn!("refused a second publisher on channel {channel:?}{elsewhere}");
+    let reason = format!("channel {channel:?} already has a publisher{elsewhere}");
+    session::refuse(socket, session::POLICY, reason).await;
 }
 
 async fn subscribe(
@@ -237,10 +314,15 @@ async fn subscribe(
         app,
         ws,
         Some(conn.permit),
-        4096,
+        SUBSCRIBER_READ_BUFFER,
         move |socket, app| async move {
             let sub = app.channels.subscribe(&channel);
-            session::subscriber(socket, app, sub).await;
+            // In a cluster: the channel's publisher elsewhere and its latest frame, first.
+            let link = app.cluster.as_ref().map(|c| c.join(&sub.channel));
+            if let Some(link) = &link {
+                link.ready(LINK_READY_WAIT).await;
+            }
+            session::subscriber(socket, app, sub, link).await;
         },
     )
 }
@@ -319,16 +401,16 @@ async fn serve_from(dirs: &[PathBuf], path: &str, request: Request) -> Response 
 
 async fn healthz(State(app): State<AppState>) -> Response {
     let open = |role| app.metrics.open(role);
-    let channels: Vec<_> = app
-        .channels
-        .snapshot()
-        .into_iter()
-        .map(|(name, publisher, subscribers)| {
-            json!({ "name": name, "publisher": publisher, "subscribers": subscribers })
-        })
-        .collect();
-    Json(json!({
-        "status": if app.shutdown.is_cancelled() { "stopping" } else { "ok" },
+    let status = if app.shutdown.is_cancelled() {
+        "stopping"
+    } else if app.cluster.as_ref().is_some_and(|c| !c.online()) {
+        // Serving, but only this relay's own publishers and subscribers.
+        "degraded"
+    } else {
+        "ok"
+    };
+    let mut health = json!({
+        "status": status,
         "version": env!("CARGO_PKG_VERSION"),
         "uptime_s": app.started.elapsed().as_secs(),
         "connections": {
@@ -337,9 +419,12 @@ async fn healthz(State(app): State<AppState>) -> Response {
             "subscriber": open(Role::Subscriber),
             "legacy": open(Role::Legacy),
         },
-        "channels": channels,
-    }))
-    .into_response()
+        "channels": app.channels.snapshot(),
+    });
+    if let Some(cluster) = &app.cluster {
+        health["nats"] = cluster.health();
+    }
+    Json(health).into_response()
 }
 
 async fn metrics(State(app): State<AppState>) -> Response {
@@ -368,6 +453,26 @@ mod tests {
         assert_eq!(presented_token(&headers, &query(Some("q"))), Some("q"));
         headers.insert(header::AUTHORIZATION, HeaderValue::from_static("Bearer h"));
         assert_eq!(presented_token(&headers, &query(Some("q"))), Some("h"));
+        for scheme in ["bearer", "BEARER", "bEaReR"] {
+            let value = HeaderValue::from_str(&format!("{scheme}   t2 ")).unwrap();
+            headers.insert(header::AUTHORIZATION, value);
+            assert_eq!(
+                presented_token(&headers, &query(None)),
+                Some("t2"),
+                "{scheme}"
+            );
+        }
+        // Another scheme is no bearer token: the query's counts (if any).
+        headers.insert(
+            header::AUTHORIZATION,
+            HeaderValue::from_static("Basic dTpw"),
+        );
+        assert_eq!(presented_token(&headers, &query(Some("q"))), Some("q"));
+        headers.insert(
+            header::AUTHORIZATION,
+            HeaderValue::from_static("Bearertoken"),
+        );
+        assert_eq!(presented_token(&headers, &query(None)), None);
         assert!(token_matches(Some("secret"), "secret"));
         for wrong in [
             None,

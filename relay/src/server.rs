@@ -21,6 +21,7 @@ use tokio_rustls::rustls;
 use tower::ServiceExt;
 use tracing::{debug, warn};
 
+use crate::cluster::Cluster;
 use crate::config::{Settings, TlsFiles};
 use crate::routes::{ANIMATOR_MISSING, router};
 use crate::state::{AppState, ConnectionInfo};
@@ -44,6 +45,12 @@ impl Relay {
             .await
             .map_err(|e| bind_error(requested, e))?;
         let addr = listener.local_addr()?;
+        let mut app = AppState::new(settings);
+        if let Some(nats) = &app.settings.nats {
+            let cluster = Cluster::connect(nats, &app.metrics, &app.tasks, &app.shutdown).await?;
+            app.cluster = Some(cluster);
+        }
+        let settings = &app.settings;
         if !settings.web_root.join("index.html").is_file() {
             static ONCE: Once = Once::new();
             ONCE.call_once(|| warn!("{ANIMATOR_MISSING} (no {})", settings.web_root.display()));
@@ -51,7 +58,6 @@ impl Relay {
         if settings.legacy {
             warn_legacy();
         }
-        let app = AppState::new(settings);
         let accept = tokio::spawn(accept_loop(listener, tls, router(app.clone()), app.clone()));
         Ok(Relay { app, addr, accept })
     }
@@ -75,6 +81,9 @@ impl Relay {
             .is_err()
         {
             warn!("some connections did not close in time");
+        }
+        if let Some(cluster) = &self.app.cluster {
+            cluster.flush().await;
         }
     }
 
@@ -231,7 +240,14 @@ async fn accept_loop(
             }
         };
         let _ = stream.set_nodelay(true);
-        let info = ConnectionInfo { peer, permit };
+        let Ok(local) = stream.local_addr() else {
+            continue;
+        };
+        let info = ConnectionInfo {
+            peer,
+            local,
+            permit,
+        };
         let (tls, router, app2) = (tls.clone(), router.clone(), app.clone());
         app.tasks.spawn(async move {
             let handshake = app2.settings.limits.handshake_timeout;

@@ -1,14 +1,12 @@
-//! The relay's rules, each checked with real websocket clients against a relay in this process.
+//! The relay's channel rules (publishers, subscribers, messages, queues), each checked with real
+//! websocket clients against a relay in this process; the HTTP surface is in `http.rs`.
 
 mod common;
 
 use std::time::{Duration, Instant};
 
 use common::*;
-use futures_util::{SinkExt, StreamExt};
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::TcpStream;
-use tokio_rustls::rustls;
+use futures_util::SinkExt;
 use tokio_tungstenite::tungstenite::Message;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -25,18 +23,7 @@ async fn delivers_every_frame_in_order_to_many_subscribers_byte_for_byte() {
         .collect();
     let readers: Vec<_> = subs
         .into_iter()
-        .map(|mut ws| {
-            tokio::spawn(async move {
-                let back: serde_json::Value =
-                    serde_json::from_str(&next_text(&mut ws).await).unwrap();
-                assert_eq!(back["type"], "publisher_back");
-                let mut got = Vec::new();
-                while got.len() < 400 {
-                    got.push(next_text(&mut ws).await);
-                }
-                got
-            })
-        })
+        .map(|ws| read_after_back(ws, 400))
         .collect();
     for text in &sent {
         send(&mut publisher, text.clone()).await;
@@ -78,16 +65,18 @@ async fn publishing_needs_the_token() {
         .await,
         4.0
     );
-    // The right token works both ways.
-    let bearer = format!("Bearer {TOKEN}");
-    let ws = connect_with(&base, &[("authorization", &bearer)])
-        .await
-        .unwrap();
-    drop(ws);
-    wait_until("the first publisher to leave", || async {
-        metric(&relay, "kamen_relay_connections{role=\"publisher\"}").await == 0.0
-    })
-    .await;
+    // The right token works both ways, the scheme in any case (RFC 7235).
+    for scheme in ["Bearer", "bearer", "BEARER"] {
+        let bearer = format!("{scheme} {TOKEN}");
+        let ws = connect_with(&base, &[("authorization", &bearer)])
+            .await
+            .unwrap();
+        drop(ws);
+        wait_until("the publisher to leave", || async {
+            metric(&relay, "kamen_relay_connections{role=\"publisher\"}").await == 0.0
+        })
+        .await;
+    }
     connect(&format!("{base}?token={TOKEN}")).await.unwrap();
     relay.shutdown().await;
 }
@@ -258,6 +247,42 @@ async fn invalid_messages_are_refused_counted_and_never_forwarded() {
             1003,
             "binary",
         ),
+        // The wire format's promises, to the letter: one value per key at any depth, unknown
+        // fields bounded like known ones, no `type` that would pass for a control message.
+        (
+            "duplicate_key",
+            Message::text(valid.replace("\"open\":0.7", "\"open\":5,\"open\":0.7")),
+            1007,
+            "duplicate key `mouth.open`",
+        ),
+        (
+            "range",
+            Message::text(valid.replacen(
+                '{',
+                &format!("{{\"note\":\"{}\\u0007\",", "x".repeat(5000)),
+                1,
+            )),
+            1007,
+            "`note`: 5001 bytes",
+        ),
+        (
+            "range",
+            Message::text(valid.replacen('{', "{\"note\":\"bell\\u0007\",", 1)),
+            1007,
+            "control characters",
+        ),
+        (
+            "reserved_type",
+            Message::text(valid.replacen('{', "{\"type\":\"publisher_gone\",", 1)),
+            1008,
+            "top-level `type`",
+        ),
+        (
+            "structure",
+            Message::text(valid.replacen('{', "{\"deep\":[[[[[[[[[1]]]]]]]]],", 1)),
+            1007,
+            "nested deeper",
+        ),
     ];
     let (mut sub, _) = subscriber(&relay, "bad").await;
     for (reason, message, code, says) in cases {
@@ -281,14 +306,17 @@ async fn invalid_messages_are_refused_counted_and_never_forwarded() {
         ("json", 2.0),
         ("schema", 1.0),
         ("version", 1.0),
-        ("range", 2.0),
+        ("range", 4.0),
         ("binary", 1.0),
+        ("duplicate_key", 1.0),
+        ("reserved_type", 1.0),
+        ("structure", 1.0),
     ] {
         assert_eq!(metric(&relay, &rejected(reason)).await, n, "{reason}");
     }
     assert_eq!(
         metric(&relay, "kamen_relay_messages_in_total{role=\"publisher\"}").await,
-        8.0
+        13.0
     );
     relay.shutdown().await;
 }
@@ -505,44 +533,6 @@ async fn subscribers_hear_when_the_publisher_goes_and_comes_back() {
 }
 
 #[tokio::test]
-async fn websockets_from_other_origins_are_refused() {
-    let relay = start(&["--allow-origin", "http://studio.example:8080"]).await;
-    let addr = relay.local_addr();
-    let sub = ws_url(addr, "/ws/sub/o");
-    let publish = ws_url(addr, &format!("/ws/pub/o?token={TOKEN}"));
-    for origin in ["http://evil.example", "null", &format!("https://{addr}")] {
-        assert_eq!(
-            refused_status(connect_with(&sub, &[("origin", origin)]).await),
-            403,
-            "{origin}"
-        );
-        assert_eq!(
-            refused_status(connect_with(&publish, &[("origin", origin)]).await),
-            403
-        );
-    }
-    // A name rebound to 127.0.0.1 is refused even when Host agrees with Origin.
-    let rebound = [
-        ("origin", "http://evil.example:1"),
-        ("host", "evil.example:1"),
-    ];
-    assert_eq!(refused_status(connect_with(&sub, &rebound).await), 403);
-    assert_eq!(
-        metric(&relay, "kamen_relay_rejected_total{reason=\"origin\"}").await,
-        7.0
-    );
-    // The relay's own page, a listed origin and programs without Origin are accepted.
-    connect_with(&sub, &[("origin", &format!("http://{addr}"))])
-        .await
-        .unwrap();
-    connect_with(&sub, &[("origin", "http://studio.example:8080")])
-        .await
-        .unwrap();
-    connect(&sub).await.unwrap();
-    relay.shutdown().await;
-}
-
-#[tokio::test]
 async fn legacy_mode_broadcasts_everything_to_everyone_like_the_thesis() {
     let relay = start(&["--legacy"]).await;
     let url = ws_url(relay.local_addr(), "/");
@@ -578,263 +568,6 @@ async fn legacy_mode_broadcasts_everything_to_everyone_like_the_thesis() {
 }
 
 #[tokio::test]
-async fn healthz_and_metrics_report_what_happened() {
-    let relay = start(&[]).await;
-    let addr = relay.local_addr();
-    let (mut sub_a, _) = subscriber(&relay, "stats").await;
-    let (_sub_b, _) = subscriber(&relay, "stats").await;
-    let mut publisher = publisher(&relay, "stats").await;
-    for seq in 0..5 {
-        send(&mut publisher, frame(seq)).await;
-    }
-    next_text(&mut sub_a).await;
-    for seq in 0..5 {
-        assert_eq!(seq_of(&next_text(&mut sub_a).await), seq);
-    }
-    let _ = refused_status(connect(&ws_url(addr, "/ws/pub/stats")).await);
-    let _ = refused_status(connect(&ws_url(addr, "/ws/sub/bad%20name")).await);
-
-    let (status, body) = http_text(addr, "/healthz").await;
-    assert_eq!(status, 200);
-    let health: serde_json::Value = serde_json::from_str(&body).unwrap();
-    assert_eq!(health["status"], "ok");
-    assert_eq!(health["connections"]["publisher"], 1);
-    assert_eq!(health["connections"]["subscriber"], 2);
-    assert_eq!(
-        health["channels"],
-        serde_json::json!([{ "name": "stats", "publisher": true, "subscribers": 2 }])
-    );
-
-    // 5 frames in; to each of 2 subscribers: welcome, back, 5 frames.
-    wait_until("all messages out", || async {
-        metric(
-            &relay,
-            "kamen_relay_messages_out_total{role=\"subscriber\"}",
-        )
-        .await
-            == 14.0
-    })
-    .await;
-    let (_, text) = http_text(addr, "/metrics").await;
-    for (sample, value) in [
-        ("kamen_relay_messages_in_total{role=\"publisher\"}", 5.0),
-        ("kamen_relay_connections{role=\"subscriber\"}", 2.0),
-        ("kamen_relay_connections{role=\"publisher\"}", 1.0),
-        (
-            "kamen_relay_connections_accepted_total{role=\"subscriber\"}",
-            2.0,
-        ),
-        ("kamen_relay_rejected_total{reason=\"unauthorized\"}", 1.0),
-        ("kamen_relay_rejected_total{reason=\"bad_channel\"}", 1.0),
-        ("kamen_relay_channel_publisher{channel=\"stats\"}", 1.0),
-        ("kamen_relay_channel_subscribers{channel=\"stats\"}", 2.0),
-    ] {
-        assert_eq!(sample_value(&text, sample), value, "{sample}\n{text}");
-    }
-    assert!(
-        text.contains("# TYPE kamen_relay_dropped counter"),
-        "{text}"
-    );
-    relay.shutdown().await;
-}
-
-#[tokio::test]
-async fn silent_connections_and_idle_websockets_are_closed() {
-    let relay = start(&[
-        "--handshake-timeout",
-        "300ms",
-        "--ping-interval",
-        "100ms",
-        "--idle-timeout",
-        "400ms",
-    ])
-    .await;
-    // A TCP connection that never sends a request is closed after the handshake timeout.
-    let started = Instant::now();
-    let mut raw = TcpStream::connect(relay.local_addr()).await.unwrap();
-    let mut buf = [0u8; 64];
-    let n = tokio::time::timeout(WAIT, raw.read(&mut buf))
-        .await
-        .unwrap()
-        .unwrap_or(0);
-    assert_eq!(n, 0, "the relay closes without a response");
-    let waited = started.elapsed();
-    assert!(
-        waited >= Duration::from_millis(250) && waited < Duration::from_secs(3),
-        "{waited:?}"
-    );
-    wait_until("the handshake timeout counted", || async {
-        metric(
-            &relay,
-            "kamen_relay_rejected_total{reason=\"handshake_timeout\"}",
-        )
-        .await
-            == 1.0
-    })
-    .await;
-    // An idle keep-alive connection is closed the same way, but it is no failed handshake.
-    let mut keep_alive = TcpStream::connect(relay.local_addr()).await.unwrap();
-    let request = format!(
-        "GET /healthz HTTP/1.1\r\nHost: {}\r\n\r\n",
-        relay.local_addr()
-    );
-    keep_alive.write_all(request.as_bytes()).await.unwrap();
-    let mut response = Vec::new();
-    tokio::time::timeout(WAIT, keep_alive.read_to_end(&mut response))
-        .await
-        .unwrap()
-        .unwrap();
-    assert!(response.starts_with(b"HTTP/1.1 200"));
-    assert_eq!(
-        metric(
-            &relay,
-            "kamen_relay_rejected_total{reason=\"handshake_timeout\"}"
-        )
-        .await,
-        1.0
-    );
-
-    // A websocket that never answers pings (this client is not read, so it cannot pong).
-    let (mut sub, _) = subscriber(&relay, "idle").await;
-    wait_until("the idle subscriber to be closed", || async {
-        metric(&relay, "kamen_relay_closed_total{reason=\"idle_timeout\"}").await == 1.0
-    })
-    .await;
-    let (code, reason, _) = close_frame(&mut sub).await;
-    assert_eq!((code, reason.as_str()), (1001, "idle timeout"));
-
-    // A client that does answer stays connected across many ping intervals.
-    let (mut live, _) = subscriber(&relay, "idle").await;
-    let until = Instant::now() + Duration::from_millis(1200);
-    while let Ok(message) = tokio::time::timeout_at(until.into(), live.next()).await {
-        assert!(matches!(message, Some(Ok(Message::Ping(_)))), "{message:?}");
-    }
-    assert_eq!(
-        metric(&relay, "kamen_relay_closed_total{reason=\"idle_timeout\"}").await,
-        1.0
-    );
-    relay.shutdown().await;
-}
-
-#[tokio::test]
-async fn connections_beyond_the_limit_are_refused() {
-    let relay = start(&["--max-connections", "3"]).await;
-    let url = ws_url(relay.local_addr(), "/ws/sub/lim");
-    let (_a, _) = subscriber(&relay, "lim").await;
-    let (mut b, _) = subscriber(&relay, "lim").await;
-    let (_c, _) = subscriber(&relay, "lim").await;
-    assert!(
-        connect(&url).await.is_err(),
-        "a fourth connection is refused"
-    );
-    assert!(try_http_get(relay.local_addr(), "/healthz").await.is_none());
-    b.close(None).await.unwrap();
-    while b.next().await.is_some() {}
-    // The slot frees once the relay has seen the close: retry until a request gets through.
-    let deadline = Instant::now() + WAIT;
-    let metrics = loop {
-        if let Some((_, body)) = try_http_get(relay.local_addr(), "/metrics").await {
-            break String::from_utf8(body).unwrap();
-        }
-        assert!(Instant::now() < deadline, "no slot freed");
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    };
-    let refused = sample_value(
-        &metrics,
-        "kamen_relay_rejected_total{reason=\"connection_limit\"}",
-    );
-    assert!(refused >= 2.0, "{refused}");
-    connect(&url).await.unwrap();
-    relay.shutdown().await;
-}
-
-#[tokio::test]
-async fn serves_the_animator_avatars_and_configs() {
-    let web = scratch_dir("web");
-    std::fs::write(
-        web.join("index.html"),
-        "<!doctype html><title>kamen</title>",
-    )
-    .unwrap();
-    std::fs::write(web.join("kamen_animator_bg.wasm"), b"\0asm\x01\0\0\0").unwrap();
-    let avatars = scratch_dir("avatars");
-    std::fs::write(avatars.join("kamen.glb"), b"glTF-bytes").unwrap();
-    std::fs::write(avatars.join("robot.vrm"), b"vrm").unwrap();
-    let configs = scratch_dir("configs");
-    std::fs::write(configs.join("kamen.json"), b"{\"bones\":{}}").unwrap();
-    std::fs::write(configs.join("kamen.thesis.json"), b"{}").unwrap();
-    let backgrounds = scratch_dir("backgrounds");
-    std::fs::write(backgrounds.join("studio.png"), b"png-bytes").unwrap();
-    std::fs::write(backgrounds.join("dusk.png"), b"png").unwrap();
-    std::fs::write(backgrounds.join("notes.txt"), b"not a background").unwrap();
-    let relay = start(&[
-        "--web-root",
-        web.to_str().unwrap(),
-        "--avatars",
-        avatars.to_str().unwrap(),
-        "--configs",
-        configs.to_str().unwrap(),
-        "--backgrounds",
-        backgrounds.to_str().unwrap(),
-    ])
-    .await;
-    let addr = relay.local_addr();
-    let (status, body) = http_text(addr, "/").await;
-    assert_eq!((status, body.contains("<title>kamen</title>")), (200, true));
-    let (status, wasm) = http_get(addr, "/kamen_animator_bg.wasm").await;
-    assert_eq!(
-        (status, wasm.as_slice()),
-        (200, b"\0asm\x01\0\0\0".as_slice())
-    );
-
-    let (status, list) = http_text(addr, "/api/avatars").await;
-    assert_eq!(status, 200);
-    let list: serde_json::Value = serde_json::from_str(&list).unwrap();
-    assert_eq!(
-        list,
-        serde_json::json!([
-            { "name": "kamen", "url": "/avatars/kamen.glb", "configs": [
-                { "name": "kamen", "url": "/configs/kamen.json" },
-                { "name": "kamen.thesis", "url": "/configs/kamen.thesis.json" } ] },
-            { "name": "robot", "url": "/avatars/robot.vrm", "configs": [] }
-        ])
-    );
-    assert_eq!(
-        http_get(addr, "/avatars/kamen.glb").await,
-        (200, b"glTF-bytes".to_vec())
-    );
-    assert_eq!(
-        http_get(addr, "/configs/kamen.json").await.1,
-        b"{\"bones\":{}}"
-    );
-    let (status, list) = http_text(addr, "/api/backgrounds").await;
-    assert_eq!((status, list.as_str()), (200, r#"["dusk","studio"]"#));
-    assert_eq!(
-        http_get(addr, "/backgrounds/studio.png").await,
-        (200, b"png-bytes".to_vec())
-    );
-    for bad in [
-        "/avatars/../configs/kamen.json",
-        "/avatars/%2e%2e/configs/kamen.json",
-        "/avatars/missing.glb",
-    ] {
-        assert_eq!(http_get(addr, bad).await.0, 404, "{bad}");
-    }
-    relay.shutdown().await;
-
-    // Without a built animator the API still works and `/` says what to do.
-    let relay = start(&["--avatars", avatars.to_str().unwrap()]).await;
-    let (status, body) = http_text(relay.local_addr(), "/").await;
-    assert_eq!(status, 404);
-    assert!(body.contains("scripts/build-web.sh"), "{body}");
-    assert_eq!(
-        http_get(relay.local_addr(), "/avatars/robot.vrm").await.0,
-        200
-    );
-    relay.shutdown().await;
-}
-
-#[tokio::test]
 async fn shutdown_closes_every_websocket_with_going_away() {
     let relay = start(&[]).await;
     let (mut sub, _) = subscriber(&relay, "bye").await;
@@ -845,65 +578,4 @@ async fn shutdown_closes_every_websocket_with_going_away() {
         assert_eq!((code, reason.as_str()), (1001, "server shutting down"));
     }
     tokio::time::timeout(WAIT, stop).await.unwrap().unwrap();
-}
-
-#[tokio::test]
-async fn tls_serves_wss_and_https() {
-    let dir = scratch_dir("tls");
-    let generated = rcgen::generate_simple_self_signed(vec!["localhost".to_owned()]).unwrap();
-    let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
-    std::fs::write(&cert, generated.cert.pem()).unwrap();
-    std::fs::write(&key, generated.signing_key.serialize_pem()).unwrap();
-    let relay = start(&[
-        "--tls-cert",
-        cert.to_str().unwrap(),
-        "--tls-key",
-        key.to_str().unwrap(),
-    ])
-    .await;
-    assert!(
-        relay.banner().contains("wss://127.0.0.1:"),
-        "{}",
-        relay.banner()
-    );
-
-    let connector =
-        tokio_rustls::TlsConnector::from(kamen_testdata::tls_client_trusting(generated.cert.der()));
-    let tls = || async {
-        let tcp = TcpStream::connect(relay.local_addr()).await.unwrap();
-        let name = rustls::pki_types::ServerName::try_from("localhost").unwrap();
-        connector.connect(name, tcp).await.expect("TLS handshake")
-    };
-    let port = relay.local_addr().port();
-    let (mut sub, _) =
-        tokio_tungstenite::client_async(format!("wss://localhost:{port}/ws/sub/s"), tls().await)
-            .await
-            .unwrap();
-    assert!(next_text(&mut sub).await.contains("welcome"));
-    let (mut publisher, _) = tokio_tungstenite::client_async(
-        format!("wss://localhost:{port}/ws/pub/s?token={TOKEN}"),
-        tls().await,
-    )
-    .await
-    .unwrap();
-    send(&mut publisher, frame(5)).await;
-    assert!(next_text(&mut sub).await.contains("publisher_back"));
-    assert_eq!(seq_of(&next_text(&mut sub).await), 5);
-
-    let mut https = tls().await;
-    https
-        .write_all(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")
-        .await
-        .unwrap();
-    let mut response = String::new();
-    https.read_to_string(&mut response).await.unwrap();
-    assert!(response.starts_with("HTTP/1.1 200"), "{response}");
-
-    // A plain-text client gets no service from a TLS port.
-    assert!(
-        connect(&ws_url(relay.local_addr(), "/ws/sub/s"))
-            .await
-            .is_err()
-    );
-    relay.shutdown().await;
 }
