@@ -1,5 +1,6 @@
 //! Prometheus metrics (`GET /metrics`, OpenMetrics text).
 
+use kamen_protocol::ProtocolError;
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
@@ -52,13 +53,96 @@ pub struct Metrics {
     closed: Family<ReasonLabel, Counter>,
     channel_publisher: Family<ChannelLabel, Gauge>,
     channel_subscribers: Family<ChannelLabel, Gauge>,
+    /// Only with `--nats`.
+    pub nats: Option<NatsMetrics>,
 }
 
-/// Every `reason` label of `kamen_relay_rejected`: listed so that each series exists (at 0) from
-/// the start, as dashboards and alerts expect.
-const REJECTED: [&str; 16] = [
-    // Refused before or at the websocket handshake.
+/// The cluster's own series (`kamen_relay_nats_*`).
+#[derive(Clone, Default)]
+pub struct NatsMetrics {
+    pub connected: Gauge,
+    pub disconnects: Counter,
+    pub forwarded: Counter,
+    pub received: Counter,
+    dropped: Family<ReasonLabel, Counter>,
+    rejected: Family<ReasonLabel, Counter>,
+    pub leases_lost: Counter,
+}
+
+/// Frames not forwarded to NATS or not delivered from it.
+const NATS_DROPPED: [&str; 4] = [
+    // Not forwarded: NATS was unreachable, or the forwarder fell behind.
+    "disconnected",
+    "queue_full",
+    // Not delivered: a replaced publisher's, or while a publisher is connected here.
+    "stale_publisher",
+    "local_publisher",
+];
+/// What arrives from NATS is checked again; besides the protocol's reasons:
+const NATS_REJECTED: [&str; 3] = ["utf8", "no_publisher", "presence"];
+
+impl NatsMetrics {
+    fn register(&self, registry: &mut Registry) {
+        registry.register(
+            "nats_connected",
+            "1 while the relay is connected to NATS",
+            self.connected.clone(),
+        );
+        registry.register(
+            "nats_disconnects",
+            "Times the connection to NATS was lost",
+            self.disconnects.clone(),
+        );
+        registry.register(
+            "nats_forwarded",
+            "Frames of publishers here published to NATS",
+            self.forwarded.clone(),
+        );
+        registry.register(
+            "nats_received",
+            "Frames of publishers on other relays handed to subscribers here",
+            self.received.clone(),
+        );
+        registry.register(
+            "nats_dropped",
+            "Frames not forwarded to NATS (disconnected, queue_full) or not delivered from it \
+             (stale_publisher, local_publisher)",
+            self.dropped.clone(),
+        );
+        registry.register(
+            "nats_rejected",
+            "Messages from NATS that failed validation, by reason",
+            self.rejected.clone(),
+        );
+        registry.register(
+            "leases_lost",
+            "Publishers closed because another relay's publisher holds their channel's lease",
+            self.leases_lost.clone(),
+        );
+        for reason in NATS_DROPPED {
+            self.dropped.get_or_create_owned(&ReasonLabel { reason });
+        }
+        for reason in ProtocolError::REASONS.into_iter().chain(NATS_REJECTED) {
+            self.rejected.get_or_create_owned(&ReasonLabel { reason });
+        }
+    }
+
+    pub fn dropped(&self, reason: &'static str) {
+        debug_assert!(NATS_DROPPED.contains(&reason), "unlisted reason {reason}");
+        self.dropped.get_or_create(&ReasonLabel { reason }).inc();
+    }
+
+    pub fn rejected(&self, reason: &'static str) {
+        self.rejected.get_or_create(&ReasonLabel { reason }).inc();
+    }
+}
+
+/// The `reason` labels of `kamen_relay_rejected`, with [`ProtocolError::REASONS`]: listed so that
+/// each series exists (at 0) from the start, as dashboards and alerts expect.
+const REJECTED: [&str; 12] = [
+    // Refused before or at the websocket handshake (or any HTTP request, for `host`).
     "connection_limit",
+    "host",
     "handshake_timeout",
     "tls",
     "origin",
@@ -67,15 +151,14 @@ const REJECTED: [&str; 16] = [
     "subscriber_unauthorized",
     "publisher_busy",
     "bad_session",
-    // A publisher's message (`kamen_protocol::ProtocolError::reason`, plus the transport's).
-    "too_large",
-    "json",
-    "schema",
-    "version",
-    "range",
+    // A publisher's message the websocket layer refuses (the protocol's reasons come after).
     "binary",
     "utf8",
 ];
+
+fn rejected_reasons() -> impl Iterator<Item = &'static str> {
+    REJECTED.into_iter().chain(ProtocolError::REASONS)
+}
 const DROPPED: [&str; 2] = ["rate_limit", "lagged"];
 const CLOSED: [&str; 3] = ["idle_timeout", "slow_subscriber", "taken_over"];
 const ROLES: [Role; 3] = [Role::Publisher, Role::Subscriber, Role::Legacy];
@@ -91,6 +174,13 @@ impl Drop for ConnectionGauge {
 
 impl Default for Metrics {
     fn default() -> Self {
+        Metrics::new(false)
+    }
+}
+
+impl Metrics {
+    /// The registry, with the `kamen_relay_nats_*` series when `cluster`.
+    pub fn new(cluster: bool) -> Self {
         let mut registry = Registry::with_prefix("kamen_relay");
         let m = Metrics {
             connections: Family::default(),
@@ -102,6 +192,7 @@ impl Default for Metrics {
             closed: Family::default(),
             channel_publisher: Family::default(),
             channel_subscribers: Family::default(),
+            nats: cluster.then(NatsMetrics::default),
             registry: Registry::default(),
         };
         registry.register(
@@ -166,14 +257,18 @@ impl Default for Metrics {
                 m.messages_out.get_or_create_owned(&label);
             }
         }
-        for (family, reasons) in [
-            (&m.rejected, &REJECTED[..]),
-            (&m.dropped, &DROPPED[..]),
-            (&m.closed, &CLOSED[..]),
-        ] {
-            for &reason in reasons {
+        let reasons = [
+            (&m.rejected, rejected_reasons().collect::<Vec<_>>()),
+            (&m.dropped, DROPPED.to_vec()),
+            (&m.closed, CLOSED.to_vec()),
+        ];
+        for (family, reasons) in reasons {
+            for reason in reasons {
                 family.get_or_create_owned(&ReasonLabel { reason });
             }
+        }
+        if let Some(nats) = &m.nats {
+            nats.register(&mut registry);
         }
         Metrics { registry, ..m }
     }
@@ -211,7 +306,10 @@ impl Metrics {
     }
 
     pub fn rejected(&self, reason: &'static str) {
-        debug_assert!(REJECTED.contains(&reason), "unlisted reason {reason}");
+        debug_assert!(
+            rejected_reasons().any(|r| r == reason),
+            "unlisted reason {reason}"
+        );
         self.rejected.get_or_create(&ReasonLabel { reason }).inc();
     }
 
@@ -253,5 +351,31 @@ impl Metrics {
         prometheus_client::encoding::text::encode(&mut text, &self.registry)
             .expect("writing to a String cannot fail");
         text
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_reason_series_exists_from_the_start() {
+        let text = Metrics::default().encode();
+        for reason in rejected_reasons() {
+            let series = format!("kamen_relay_rejected_total{{reason=\"{reason}\"}} 0");
+            assert!(text.contains(&series), "{series}");
+        }
+        assert!(text.contains("kamen_relay_rejected_total{reason=\"duplicate_key\"} 0"));
+        assert!(!text.contains("nats"), "no cluster series on a relay alone");
+        let text = Metrics::new(true).encode();
+        for series in [
+            "kamen_relay_nats_connected 0",
+            "kamen_relay_nats_dropped_total{reason=\"queue_full\"} 0",
+            "kamen_relay_nats_rejected_total{reason=\"reserved_type\"} 0",
+            "kamen_relay_nats_rejected_total{reason=\"presence\"} 0",
+            "kamen_relay_leases_lost_total 0",
+        ] {
+            assert!(text.contains(series), "{series}\n{text}");
+        }
     }
 }

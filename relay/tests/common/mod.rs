@@ -1,6 +1,10 @@
 //! Real-socket helpers shared by the relay's integration tests.
 #![allow(dead_code)] // each test binary uses a different subset
 
+mod process;
+#[allow(unused_imports)] // not every test binary runs programs
+pub use process::*;
+
 use std::future::Future;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -200,6 +204,19 @@ where
     }
 }
 
+/// A task reading `publisher_back`, then `frames` texts, returned.
+pub fn read_after_back(mut ws: Ws, frames: usize) -> tokio::task::JoinHandle<Vec<String>> {
+    tokio::spawn(async move {
+        let back: serde_json::Value = serde_json::from_str(&next_text(&mut ws).await).unwrap();
+        assert_eq!(back["type"], "publisher_back");
+        let mut got = Vec::with_capacity(frames);
+        while got.len() < frames {
+            got.push(next_text(&mut ws).await);
+        }
+        got
+    })
+}
+
 /// Reads until the close frame and returns it (code, reason); text before it is returned too.
 pub async fn close_frame<S>(ws: &mut WebSocketStream<S>) -> (u16, String, Vec<String>)
 where
@@ -236,8 +253,19 @@ pub async fn http_get(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
 
 /// A plain HTTP/1.1 GET; `None` when the connection closes without a response.
 pub async fn try_http_get(addr: SocketAddr, path: &str) -> Option<(u16, Vec<u8>)> {
+    try_http_get_as(addr, path, &addr.to_string()).await
+}
+
+/// A plain HTTP/1.1 GET naming `host` in its `Host` header.
+pub async fn http_get_as(addr: SocketAddr, path: &str, host: &str) -> (u16, Vec<u8>) {
+    try_http_get_as(addr, path, host)
+        .await
+        .expect("an HTTP response")
+}
+
+async fn try_http_get_as(addr: SocketAddr, path: &str, host: &str) -> Option<(u16, Vec<u8>)> {
     let mut stream = TcpStream::connect(addr).await.ok()?;
-    let request = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+    let request = format!("GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n");
     stream.write_all(request.as_bytes()).await.ok()?;
     let mut response = Vec::new();
     tokio::time::timeout(WAIT, stream.read_to_end(&mut response))
