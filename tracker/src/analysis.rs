@@ -1,9 +1,10 @@
 //! The tracker's core, as thin glue: RGB frame → kamen-mesh landmarks → kamen-rig parameters;
 //! and the neutral-face calibration.
 
-use kamen_mesh::{FaceMesh, ImageView, MeshConfig};
-use kamen_protocol::FaceFrame;
-use kamen_rig::{Calibrator, Profile, Rig, RigConfig};
+use kamen_mesh::{BLENDSHAPE_NAMES, FaceMesh, ImageView, MeshConfig};
+use kamen_protocol::{Blendshapes, FaceFrame};
+use kamen_rig::learned::from_named;
+use kamen_rig::{Calibrator, FaceInput, Profile, Rig, RigConfig};
 
 use crate::error::TrackerError;
 use crate::source::Frame;
@@ -18,6 +19,8 @@ pub struct Analyzer {
 pub struct Analysis {
     /// The first face's 478 landmarks in pixels, if a face was found.
     pub landmarks: Option<Vec<[f32; 3]>>,
+    /// Its 52 ARKit blendshape scores as the Face Landmarker gave them (FaceMesh gives none).
+    pub blendshapes: Option<Blendshapes>,
     pub params: FaceFrame,
 }
 
@@ -41,6 +44,8 @@ impl Analyzer {
     }
 
     pub fn analyze(&mut self, frame: &Frame) -> Result<Analysis, TrackerError> {
+        // Unsmoothed landmarks (`process`, not MediaPipe's video-mode smoothing): the rig
+        // smooths each output itself, tuned for them.
         let faces = self
             .mesh
             .process(ImageView {
@@ -49,12 +54,28 @@ impl Analyzer {
                 data: &frame.rgb,
             })
             .map_err(|e| TrackerError::Mesh(e.to_string()))?;
-        let landmarks = faces.into_iter().next().map(|face| face.landmarks);
+        let (landmarks, blendshapes) = match faces.into_iter().next() {
+            Some(face) => {
+                let scores = face
+                    .blendshapes
+                    .map(|b| Blendshapes(from_named(&BLENDSHAPE_NAMES, &b, face.tongue_out)));
+                (Some(face.landmarks), scores)
+            }
+            None => (None, None),
+        };
+        let input = landmarks.as_deref().map(|landmarks| FaceInput {
+            landmarks,
+            shapes: blendshapes.as_ref().map(|b| &b.0),
+        });
         let params = self
             .rig
-            .update(landmarks.as_deref(), frame.width, frame.height, frame.t_us)
+            .update(input, frame.width, frame.height, frame.t_us)
             .to_frame(frame.seq, frame.t_us, &self.source_id);
-        Ok(Analysis { landmarks, params })
+        Ok(Analysis {
+            landmarks,
+            blendshapes,
+            params,
+        })
     }
 
     /// The picture jumped (a looped video): track afresh instead of from the last face.
@@ -84,8 +105,8 @@ impl Calibration {
     }
 
     /// Adds a frame's face; returns the profile once enough frames are in.
-    pub fn push(&mut self, landmarks: &[[f32; 3]], width: u32, height: u32) -> Option<Profile> {
-        let progress = self.calibrator.push(landmarks, width, height);
+    pub fn push(&mut self, face: FaceInput<'_>, width: u32, height: u32) -> Option<Profile> {
+        let progress = self.calibrator.push(face, width, height);
         self.done = (progress * self.needed as f32).round() as usize;
         if progress < 1.0 {
             return None;

@@ -183,7 +183,9 @@ fn track(
         .clone()
         .unwrap_or_else(|| spec.default_id());
     let analyzer = Analyzer::new(
-        &config.mesh.mesh_config(is_image, settings.threads),
+        &config
+            .mesh
+            .mesh_config(is_image, settings.threads, settings.model),
         config.rig.clone(),
         profile,
         clean_id(&source_id),

@@ -114,6 +114,12 @@ pub struct Cli {
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
 
+    /// The face model: landmarker (MediaPipe Face Landmarker: landmarks and 52 learned ARKit
+    /// blendshapes) or facemesh (the legacy FaceMesh: landmarks only) [default: the config's
+    /// mesh.model, else landmarker].
+    #[arg(long, value_name = "MODEL", value_parser = parse_model)]
+    pub model: Option<kamen_mesh::MeshModel>,
+
     /// Inference threads for the face-mesh models [default: from the config, else 1].
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=64))]
     pub threads: Option<u16>,
@@ -213,6 +219,7 @@ pub struct Settings {
     pub calibrate: bool,
     pub profile: Option<PathBuf>,
     pub config: Option<PathBuf>,
+    pub model: Option<kamen_mesh::MeshModel>,
     pub threads: Option<u16>,
     pub print_config: bool,
 }
@@ -294,6 +301,7 @@ impl Settings {
             calibrate: cli.calibrate,
             profile: cli.profile,
             config: cli.config,
+            model: cli.model,
             threads: cli.threads,
             print_config: cli.print_config,
         })
@@ -326,6 +334,11 @@ fn parse_size(text: &str) -> Result<(u32, u32), String> {
         Some((w, h)) if w > 0 && h > 0 => Ok((w, h)),
         _ => Err(format!("{text:?} is not WIDTHxHEIGHT, e.g. 1280x720")),
     }
+}
+
+fn parse_model(text: &str) -> Result<kamen_mesh::MeshModel, String> {
+    text.parse()
+        .map_err(|e: kamen_mesh::MeshError| e.to_string())
 }
 
 fn parse_fps(text: &str) -> Result<f64, String> {

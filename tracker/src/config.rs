@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use kamen_mesh::MeshConfig;
+use kamen_mesh::{MeshConfig, MeshModel};
 use kamen_rig::{Profile, RigConfig};
 use serde::{Deserialize, Serialize};
 
@@ -25,10 +25,17 @@ pub struct TrackerConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MeshOptions {
+    /// The face model: `landmarker` (MediaPipe Face Landmarker: landmarks and 52 learned
+    /// blendshapes) or `facemesh` (the legacy FaceMesh: landmarks only). `--model` overrides it.
+    pub model: MeshModel,
     /// Directory of the ONNX models; null: the repository's models/.
     pub models_dir: Option<PathBuf>,
     pub max_faces: usize,
     pub min_detection_confidence: f32,
+    /// Landmarker: the face presence score a face needs (MediaPipe's `min_face_presence_confidence`).
+    pub min_presence_confidence: f32,
+    /// Landmarker: how much a fresh detection must overlap a tracked face to be that face;
+    /// FaceMesh: the presence score a tracked face needs.
     pub min_tracking_confidence: f32,
     /// onnxruntime intra-op threads (`--threads` overrides it).
     pub threads: usize,
@@ -49,9 +56,11 @@ impl Default for MeshOptions {
     fn default() -> Self {
         let mesh = MeshConfig::default();
         MeshOptions {
+            model: mesh.model,
             models_dir: None,
             max_faces: mesh.max_faces,
             min_detection_confidence: mesh.min_detection_confidence,
+            min_presence_confidence: mesh.min_presence_confidence,
             min_tracking_confidence: mesh.min_tracking_confidence,
             threads: mesh.intra_threads,
         }
@@ -59,9 +68,15 @@ impl Default for MeshOptions {
 }
 
 impl MeshOptions {
-    pub fn mesh_config(&self, static_image_mode: bool, threads: Option<u16>) -> MeshConfig {
+    pub fn mesh_config(
+        &self,
+        static_image_mode: bool,
+        threads: Option<u16>,
+        model: Option<MeshModel>,
+    ) -> MeshConfig {
         let defaults = MeshConfig::default();
         MeshConfig {
+            model: model.unwrap_or(self.model),
             models_dir: self
                 .models_dir
                 .clone()
@@ -69,6 +84,7 @@ impl MeshOptions {
             static_image_mode,
             max_faces: self.max_faces,
             min_detection_confidence: self.min_detection_confidence,
+            min_presence_confidence: self.min_presence_confidence,
             min_tracking_confidence: self.min_tracking_confidence,
             intra_threads: threads.map_or(self.threads, usize::from),
             ..defaults
@@ -107,6 +123,7 @@ impl TrackerConfig {
         }
         for (name, value) in [
             ("mesh.min_detection_confidence", m.min_detection_confidence),
+            ("mesh.min_presence_confidence", m.min_presence_confidence),
             ("mesh.min_tracking_confidence", m.min_tracking_confidence),
         ] {
             if !(0.0..=1.0).contains(&value) {

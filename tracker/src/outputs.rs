@@ -106,6 +106,7 @@ mod tests {
             t_us: 99,
             face,
             landmarks: None,
+            blendshapes: None,
             params,
             clock: None,
         }

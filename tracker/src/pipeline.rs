@@ -65,8 +65,12 @@ impl Pipeline {
             let analysis = self.analyzer.analyze(&frame)?;
             let inference = started.elapsed();
             let landmarks = analysis.landmarks.filter(|_| analysis.params.face);
-            if let (Some(run), Some(points)) = (&mut calibration, &landmarks)
-                && let Some(profile) = run.push(points, frame.width, frame.height)
+            let face = landmarks.as_deref().map(|landmarks| kamen_rig::FaceInput {
+                landmarks,
+                shapes: analysis.blendshapes.as_ref().map(|b| &b.0),
+            });
+            if let (Some(run), Some(face)) = (&mut calibration, face)
+                && let Some(profile) = run.push(face, frame.width, frame.height)
             {
                 self.finish_calibration(profile)?;
                 calibration = None;
@@ -76,6 +80,7 @@ impl Pipeline {
                 t_us: frame.t_us,
                 face: landmarks.is_some(),
                 landmarks,
+                blendshapes: analysis.blendshapes.filter(|_| analysis.params.face),
                 params: analysis.params,
                 clock: frame.clock,
             };
@@ -278,6 +283,7 @@ impl IdlePlayback<'_> {
                 t_us,
                 face: true,
                 landmarks: None,
+                blendshapes: None,
                 params: params.to_frame(seq, t_us, &self.source_id),
                 clock: note,
             };

@@ -146,6 +146,7 @@ mod tests {
                     .map(|k| [k as f32 * 0.3, 1.0 / 3.0, -0.1])
                     .collect()
             }),
+            blendshapes: None,
             params,
             clock: None,
         }

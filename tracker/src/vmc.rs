@@ -33,9 +33,12 @@ pub struct VmcOptions {
     pub eye_yaw_deg: f32,
     /// Eye rotation (degrees) at full vertical gaze (|y| = 1).
     pub eye_pitch_deg: f32,
-    /// Drive Joy/Angry/Sorrow/Fun from smile and brows; off sends 0 so that a receiver's own
-    /// hotkeys own them.
+    /// Drive Joy/Angry/Sorrow/Fun from the shapes (see [`expressions`]); off sends 0 so that a
+    /// receiver's own hotkeys own them.
     pub expressions: bool,
+    /// Also send every ARKit shape of the frame (all 52 with the Face Landmarker) under
+    /// VSeeFace's perfect sync names, for avatars with those 52 clips.
+    pub perfect_sync: bool,
     /// Local bone positions sent with the rotations (Unity metres, relative to the parent bone).
     /// Receivers that apply positions (e.g. EVMC4U's bone position sync) want the avatar's own.
     pub bone_positions: BonePositions,
@@ -57,6 +60,7 @@ impl Default for VmcOptions {
             eye_yaw_deg: 12.0,
             eye_pitch_deg: 10.0,
             expressions: true,
+            perfect_sync: true,
             bone_positions: BonePositions::default(),
         }
     }
@@ -117,16 +121,8 @@ pub fn blend_values(frame: &FaceFrame, options: &VmcOptions) -> [f32; 11] {
         0.0,
     ];
     if options.expressions {
-        let smile = 0.5 * (mouth.smile_l + mouth.smile_r);
-        let brows = frame.brows.unwrap_or_default();
-        let brow_raise = 0.5 * (brows.up_l + brows.up_r);
-        let inner_up = frame.shapes.get("browInnerUp").copied().unwrap_or(0.0);
-        // An ordinary smile is "Fun" (eyes open); only a broad grin becomes "Joy", which
-        // closes the eyes on most VRM models.
-        values[7] = ((smile - 0.6) / 0.4).clamp(0.0, 1.0);
-        values[8] = (-brow_raise).clamp(0.0, 1.0);
-        values[9] = (inner_up - smile).clamp(0.0, 1.0);
-        values[10] = smile.clamp(0.0, 1.0);
+        let [joy, angry, sorrow, fun] = expressions(frame);
+        values[7..].copy_from_slice(&[joy, angry, sorrow, fun]);
     }
     values.map(|x| {
         if x.is_finite() {
@@ -135,6 +131,51 @@ pub fn blend_values(frame: &FaceFrame, options: &VmcOptions) -> [f32; 11] {
             0.0
         }
     })
+}
+
+/// VRM's Joy, Angry, Sorrow and Fun from the ARKit shapes (read against their rest levels, ~0 on
+/// a resting face). Each starts past what speech alone moves it to — on the GRID speakers the
+/// lips spread to a smile score of 0.46 and the brows lower to 0.24 while talking, where a real
+/// smile scores ~0.9: a smile is Fun, only a broad one Joy (which closes the eyes on most VRM
+/// models); lowered brows are Angry, pulled-down mouth corners or brows raised in the middle only
+/// are Sorrow — neither while smiling.
+pub fn expressions(frame: &FaceFrame) -> [f32; 4] {
+    let shape = |name: &str| frame.shapes.get(name).copied().unwrap_or(0.0);
+    let pair = |left: &str, right: &str| 0.5 * (shape(left) + shape(right));
+    let mouth = frame.mouth.unwrap_or_default();
+    let smile = if frame.shapes.contains_key("mouthSmileLeft") {
+        pair("mouthSmileLeft", "mouthSmileRight")
+    } else {
+        0.5 * (mouth.smile_l + mouth.smile_r)
+    };
+    let not_smiling = (1.0 - smile).clamp(0.0, 1.0);
+    let sad_brows = shape("browInnerUp") - pair("browOuterUpLeft", "browOuterUpRight");
+    let frown = pair("mouthFrownLeft", "mouthFrownRight");
+    // 0 up to `from`, 1 from `full` on.
+    let past = |v: f32, from: f32, full: f32| (v - from) / (full - from);
+    [
+        past(smile, 0.6, 1.0),
+        past(pair("browDownLeft", "browDownRight"), 0.3, 0.7) * not_smiling,
+        past(frown.max(sad_brows), 0.3, 0.7) * not_smiling,
+        past(smile, 0.5, 0.8),
+    ]
+    .map(|v| {
+        if v.is_finite() {
+            v.clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
+    })
+}
+
+/// An ARKit name as VSeeFace's perfect sync clips are named: the first letter capitalized
+/// (`eyeBlinkLeft` → `EyeBlinkLeft`; UniVRM matches clip names without regard to case).
+pub fn perfect_sync_name(arkit: &str) -> String {
+    let mut chars = arkit.chars();
+    chars
+        .next()
+        .map(|c| c.to_ascii_uppercase().to_string() + chars.as_str())
+        .unwrap_or_default()
 }
 
 fn message(addr: &str, args: Vec<OscType>) -> OscPacket {
@@ -195,11 +236,24 @@ pub fn bundle(frame: &FaceFrame, time_s: f32, options: &VmcOptions) -> OscPacket
             eye_rotation(eyes.gaze_r, options),
         ));
     }
-    for (name, value) in BLEND_NAMES.iter().zip(blend_values(frame, options)) {
-        content.push(message(
+    let blend = |name: String, value: f32| {
+        message(
             "/VMC/Ext/Blend/Val",
-            vec![OscType::String(name.to_string()), OscType::Float(value)],
-        ));
+            vec![OscType::String(name), OscType::Float(value)],
+        )
+    };
+    for (name, value) in BLEND_NAMES.iter().zip(blend_values(frame, options)) {
+        content.push(blend(name.to_string(), value));
+    }
+    if options.perfect_sync {
+        for (name, &value) in &frame.shapes {
+            let value = if value.is_finite() {
+                value.clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            content.push(blend(perfect_sync_name(name), value));
+        }
     }
     content.push(message("/VMC/Ext/Blend/Apply", vec![]));
     OscPacket::Bundle(OscBundle {
@@ -349,6 +403,16 @@ mod tests {
             up_l: -0.5,
             up_r: -0.5,
         });
+        for (name, value) in [
+            ("mouthSmileLeft", 0.9),
+            ("mouthSmileRight", 0.9),
+            ("browDownLeft", 0.5),
+            ("browDownRight", 0.5),
+            ("mouthFrownLeft", 0.4),
+            ("mouthFrownRight", 0.4),
+        ] {
+            frame.shapes.insert(name.into(), value);
+        }
         frame
     }
 
@@ -358,9 +422,35 @@ mod tests {
         let v = blend_values(&frame, &VmcOptions::default());
         assert_eq!(&v[..7], &[0.9, 0.1, 0.7, 0.0, 0.0, 0.0, 0.2]);
         assert!((v[7] - 0.75).abs() < EPS, "broad grin is Joy: {}", v[7]);
-        assert!((v[8] - 0.5).abs() < EPS, "lowered brows are Angry");
-        assert_eq!(v[9], 0.0, "no Sorrow while smiling");
-        assert!((v[10] - 0.9).abs() < EPS, "smile is Fun");
+        assert!(
+            (v[8] - 0.05).abs() < EPS,
+            "lowered brows, but smiling: {}",
+            v[8]
+        );
+        assert!(
+            (v[9] - 0.025).abs() < EPS,
+            "frowning, but smiling: {}",
+            v[9]
+        );
+        assert_eq!(v[10], 1.0, "a real smile is Fun");
+        let mut stern = frame.clone();
+        stern.shapes.insert("mouthSmileLeft".into(), 0.0);
+        stern.shapes.insert("mouthSmileRight".into(), 0.0);
+        let v = blend_values(&stern, &VmcOptions::default());
+        assert_eq!((v[7], v[10]), (0.0, 0.0));
+        assert!(
+            (v[8] - 0.5).abs() < EPS && (v[9] - 0.25).abs() < EPS,
+            "{v:?}"
+        );
+        // What speech alone does to the lips and brows is no expression.
+        let talking = [("mouthSmileLeft", 0.45), ("browDownLeft", 0.25)];
+        let mut speech = FaceFrame::new(8, 1, "test");
+        for (name, value) in talking {
+            speech.shapes.insert(name.into(), value);
+            speech.shapes.insert(name.replace("Left", "Right"), value);
+        }
+        assert_eq!(expressions(&speech), [0.0; 4]);
+        assert_eq!(perfect_sync_name("eyeBlinkLeft"), "EyeBlinkLeft");
         let off = VmcOptions {
             expressions: false,
             ..VmcOptions::default()
@@ -387,9 +477,14 @@ mod tests {
         assert_eq!(addrs[0], "/VMC/Ext/OK");
         assert_eq!(addrs[1], "/VMC/Ext/T");
         assert_eq!(&addrs[2..6], &["/VMC/Ext/Bone/Pos"; 4]);
-        assert_eq!(&addrs[6..17], &["/VMC/Ext/Blend/Val"; 11]);
-        assert_eq!(addrs[17], "/VMC/Ext/Blend/Apply");
-        assert_eq!(addrs.len(), 18);
+        // The 11 presets, then the frame's 6 shapes under their perfect sync names, then Apply.
+        assert_eq!(&addrs[6..23], &["/VMC/Ext/Blend/Val"; 17]);
+        assert_eq!(addrs[23], "/VMC/Ext/Blend/Apply");
+        assert_eq!(addrs.len(), 24);
+        let OscPacket::Message(first_shape) = &bundle.content[17] else {
+            panic!()
+        };
+        assert_eq!(first_shape.args[0], OscType::String("BrowDownLeft".into()));
     }
 
     #[test]

@@ -407,6 +407,7 @@ fn ctrl_c_is_prompt_when_the_relay_stopped_reading() {
             t_us,
             face: false,
             landmarks: None,
+            blendshapes: None,
             params: FaceFrame::new(seq, t_us, "two"),
             clock: None,
         };

@@ -104,9 +104,79 @@ fn a_grid_clip_gives_one_line_per_frame_with_a_face_and_the_labelled_blinks() {
         mean_open(&clip.labels.mouth_closed_frames),
     );
     assert!(open > closed + 0.1, "mouth.open {open} vs closed {closed}");
+    // The Face Landmarker's own scores, raw, beside the wire's: those are read against their
+    // rest levels and smoothed, so never above the model's score by more than smoothing lag.
+    let jaw = |idx: &[usize]| {
+        idx.iter()
+            .map(|&i| frames[i].blendshapes.unwrap().get("jawOpen").unwrap())
+            .sum::<f32>()
+            / idx.len() as f32
+    };
+    let (jaw_open, jaw_closed) = (
+        jaw(&clip.labels.mouth_open_frames),
+        jaw(&clip.labels.mouth_closed_frames),
+    );
+    assert!(
+        jaw_open > jaw_closed + 0.1,
+        "jawOpen {jaw_open} vs {jaw_closed}"
+    );
+    for f in &frames {
+        let raw = f
+            .blendshapes
+            .expect("the model's scores on every face line");
+        assert!(raw.0.iter().all(|v| (0.0..=1.0).contains(v)), "{raw:?}");
+        assert_eq!(
+            f.params.shapes.len(),
+            kamen_protocol::ARKIT_BLENDSHAPES.len()
+        );
+        let squint = raw.get("eyeSquintLeft").unwrap();
+        assert!(
+            f.params.shapes["eyeSquintLeft"] < squint.max(0.05),
+            "{squint}"
+        );
+    }
     assert!(
         stderr.contains("done: 75 frames, 75 with a face"),
         "{stderr}"
+    );
+}
+
+#[test]
+fn the_facemesh_model_gives_landmarks_and_the_geometric_shapes_only() {
+    let clip = clip();
+    let output = succeeds(tracker().arg(&clip.path).args([
+        "--no-preview",
+        "--no-publish",
+        "--fast",
+        "--model",
+        "facemesh",
+        "--jsonl",
+        "-",
+    ]));
+    let frames = recorded_lines(&output.stdout);
+    assert_eq!(frames.len(), 75);
+    for f in &frames {
+        assert_eq!(f.landmarks.as_ref().map(Vec::len), Some(478));
+        assert!(f.blendshapes.is_none(), "FaceMesh scores no shapes");
+        // The shapes the rig measures on the landmarks alone.
+        let shapes = &f.params.shapes;
+        assert!(
+            shapes.len() < kamen_protocol::ARKIT_BLENDSHAPES.len(),
+            "{shapes:?}"
+        );
+        assert!(
+            ["jawOpen", "eyeBlinkLeft", "mouthSmileLeft"]
+                .iter()
+                .all(|n| shapes.contains_key(*n))
+        );
+        assert!(!shapes.contains_key("cheekPuff"), "a learned-only shape");
+    }
+    assert_blinks_visible(
+        |i| {
+            let e = frames[i].params.eyes.unwrap();
+            (e.blink_l, e.blink_r)
+        },
+        &clip,
     );
 }
 
@@ -169,27 +239,56 @@ fn message_parts(packet: &OscPacket) -> Vec<(String, Vec<OscType>)> {
         .collect()
 }
 
-#[test]
-fn vmc_receivers_get_bones_then_blend_values_then_apply() {
+/// The bundles a tracker sends over VMC while tracking `path`, read while it runs: a frame's
+/// bundle is ~3 KB, so a whole clip's worth would overflow the socket's receive buffer.
+fn vmc_bundles(path: &std::path::Path) -> Vec<Vec<(String, Vec<OscType>)>> {
     let (socket, port) = udp_receiver();
-    let clip = clip();
+    let tracker_done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let receiver = std::thread::spawn({
+        let tracker_done = tracker_done.clone();
+        move || {
+            let mut buf = [0u8; 65536];
+            let mut bundles = Vec::new();
+            loop {
+                match socket.recv(&mut buf) {
+                    Ok(n) => {
+                        let (rest, packet) =
+                            rosc::decoder::decode_udp(&buf[..n]).expect("valid OSC");
+                        assert!(rest.is_empty());
+                        bundles.push(message_parts(&packet));
+                    }
+                    // A read timing out only ends the stream once the tracker has exited.
+                    Err(_) if tracker_done.load(std::sync::atomic::Ordering::SeqCst) => break,
+                    Err(_) => {}
+                }
+            }
+            bundles
+        }
+    });
     succeeds(
         tracker()
-            .arg(&clip.path)
+            .arg(path)
             .args(["--no-preview", "--no-publish", "--fast", "--vmc"])
             .arg(format!("127.0.0.1:{port}")),
     );
-    let mut buf = [0u8; 65536];
-    let mut bundles = Vec::new();
-    while let Ok(n) = socket.recv(&mut buf) {
-        let (rest, packet) = rosc::decoder::decode_udp(&buf[..n]).expect("valid OSC");
-        assert!(rest.is_empty());
-        bundles.push(message_parts(&packet));
-    }
+    tracker_done.store(true, std::sync::atomic::Ordering::SeqCst);
+    receiver.join().expect("the receiver")
+}
+
+#[test]
+fn vmc_receivers_get_bones_then_blend_values_and_perfect_sync_then_apply() {
+    let clip = clip();
+    let bundles = vmc_bundles(&clip.path);
     assert_eq!(bundles.len(), 75, "one bundle per frame");
     let blend_names = [
         "Blink_L", "Blink_R", "A", "I", "U", "E", "O", "Joy", "Angry", "Sorrow", "Fun",
     ];
+    // VSeeFace's perfect sync clip names: the 52 ARKit names, first letter capitalized.
+    let mut perfect_sync: Vec<String> = kamen_protocol::ARKIT_BLENDSHAPES
+        .iter()
+        .map(|n| n[..1].to_uppercase() + &n[1..])
+        .collect();
+    perfect_sync.sort_by_key(|n| n.to_lowercase());
     let mut last_time = -1.0;
     let mut blinks = Vec::new();
     for messages in &bundles {
@@ -226,21 +325,90 @@ fn vmc_receivers_get_bones_then_blend_values_then_apply() {
             })
             .collect();
         assert_eq!(bones, ["Neck", "Head", "LeftEye", "RightEye"]);
-        let mut values = Vec::new();
-        for ((addr, args), name) in messages[6..17].iter().zip(blend_names) {
-            assert_eq!(addr, "/VMC/Ext/Blend/Val");
-            assert_eq!(args[0], OscType::String(name.into()));
+        let value = |args: &[OscType]| {
             let OscType::Float(v) = args[1] else {
                 panic!("blend value is a float")
             };
             assert!((0.0..=1.0).contains(&v));
-            values.push(v);
+            v
+        };
+        let mut values = Vec::new();
+        for ((addr, args), name) in messages[6..17].iter().zip(blend_names) {
+            assert_eq!(addr, "/VMC/Ext/Blend/Val");
+            assert_eq!(args[0], OscType::String(name.into()));
+            values.push(value(args));
         }
-        assert_eq!(messages[17], ("/VMC/Ext/Blend/Apply".into(), vec![]));
-        assert_eq!(messages.len(), 18);
+        let shapes: Vec<String> = messages[17..69]
+            .iter()
+            .map(|(addr, args)| {
+                assert_eq!(addr, "/VMC/Ext/Blend/Val");
+                value(args);
+                match &args[0] {
+                    OscType::String(name) => name.clone(),
+                    other => panic!("shape name {other:?}"),
+                }
+            })
+            .collect();
+        assert_eq!(
+            shapes, perfect_sync,
+            "all 52 under their perfect sync names"
+        );
+        assert_eq!(messages[69], ("/VMC/Ext/Blend/Apply".into(), vec![]));
+        assert_eq!(messages.len(), 70);
         blinks.push((values[0], values[1]));
     }
     assert_blinks_visible(|i| blinks[i], &clip);
+}
+
+#[test]
+fn a_neutral_speaker_reads_no_expression_without_calibration() {
+    for clip in kamen_testdata::grid_clips() {
+        let bundles = vmc_bundles(&clip.path);
+        let mut worst = [0.0f32; 4];
+        for messages in &bundles {
+            for (k, (_, args)) in messages[13..17].iter().enumerate() {
+                let OscType::Float(v) = args[1] else { panic!() };
+                worst[k] = worst[k].max(v);
+            }
+        }
+        println!(
+            "{}: highest Joy {:.3}, Angry {:.3}, Sorrow {:.3}, Fun {:.3}",
+            clip.name, worst[0], worst[1], worst[2], worst[3]
+        );
+        assert!(
+            worst.iter().all(|&v| v <= 0.1),
+            "{}: Joy/Angry/Sorrow/Fun up to {worst:?}",
+            clip.name
+        );
+    }
+}
+
+#[test]
+fn a_smiling_photo_reads_fun_and_joy_and_a_neutral_one_none() {
+    let expressions = |photo: &str| -> Vec<f32> {
+        let bundles = vmc_bundles(&kamen_testdata::photo_path(photo));
+        assert_eq!(bundles.len(), 1, "{photo}: one frame");
+        bundles[0][13..17]
+            .iter()
+            .map(|(_, args)| match args[1] {
+                OscType::Float(v) => v,
+                _ => panic!("blend value is a float"),
+            })
+            .collect()
+    };
+    // Eileen Collins' broad smile with teeth, on its own: no history to learn a rest level from.
+    let [joy, angry, sorrow, fun] = expressions("astronaut.png")[..] else {
+        unreachable!()
+    };
+    println!("astronaut: Joy {joy:.3}, Angry {angry:.3}, Sorrow {sorrow:.3}, Fun {fun:.3}");
+    assert!(fun > 0.9 && joy > 0.4, "Joy {joy}, Fun {fun}");
+    assert!(
+        angry < 0.05 && sorrow < 0.05,
+        "Angry {angry}, Sorrow {sorrow}"
+    );
+    let neutral = expressions("grace_hopper.jpg");
+    println!("grace_hopper: Joy/Angry/Sorrow/Fun {neutral:?}");
+    assert!(neutral.iter().all(|&v| v < 0.05), "{neutral:?}");
 }
 
 #[test]

@@ -89,13 +89,15 @@ pub struct MeshConfig {
     pub execution_provider: ExecutionProvider,
 }
 
-/// MediaPipe's two face pipelines.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// MediaPipe's two face pipelines (`landmarker`, `facemesh` in configuration files).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum MeshModel {
     /// MediaPipe Tasks' Face Landmarker: landmarks, 52 blendshapes, transformation matrix.
     #[default]
     Landmarker,
     /// The legacy FaceMesh solution (`refine_landmarks=True`): landmarks only.
+    #[serde(rename = "facemesh")]
     FaceMesh,
 }
 

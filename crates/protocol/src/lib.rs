@@ -20,6 +20,7 @@
 //! `y` > 0 up. `blink_*` is 1 when the eye is closed.
 
 mod check;
+mod recording;
 
 use std::collections::BTreeMap;
 use std::f32::consts::PI;
@@ -27,6 +28,7 @@ use std::f32::consts::PI;
 use serde::{Deserialize, Serialize};
 
 pub use check::{MAX_DEPTH, MAX_ENTRIES};
+pub use recording::{Blendshapes, ClockNote, RecordedFrame};
 
 /// The wire format version this crate speaks.
 pub const VERSION: u32 = 1;
@@ -229,33 +231,6 @@ pub enum Incoming {
     Control(Control),
     /// A flat message from the thesis's tracker (through the relay's legacy mode).
     Thesis(Legacy),
-}
-
-/// One line of the tracker's JSONL output, which is also its recording format.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RecordedFrame {
-    /// 0-based index of the frame in its source.
-    pub frame: u64,
-    /// Strictly increasing over a run, whatever the source's own clock did (see `clock`).
-    pub t_us: u64,
-    pub face: bool,
-    /// 478 landmarks `[x, y, z]` in pixels, or `None` without a face.
-    pub landmarks: Option<Vec<[f32; 3]>>,
-    pub params: FaceFrame,
-    /// Set when the source's clock was not usable for this frame; absent when it was.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub clock: Option<ClockNote>,
-}
-
-/// Why a recorded frame's `t_us` is not the source's own timestamp.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ClockNote {
-    /// The video container's timestamp was missing or did not increase: `t_us` follows the
-    /// frame rate from the previous frame.
-    FrameRate,
-    /// The clock repeated or went back: `t_us` is the previous frame's plus 1 µs.
-    Nudged,
 }
 
 /// A message that is not a valid version-1 frame.

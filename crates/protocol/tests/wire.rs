@@ -209,10 +209,19 @@ fn recorded_frames_round_trip() {
         t_us: params.t_us,
         face: true,
         landmarks: Some(vec![[1.5, 2.5, -0.5]; 478]),
+        blendshapes: Some(kamen_protocol::Blendshapes(std::array::from_fn(|i| {
+            i as f32 / 64.0
+        }))),
         params: params.clone(),
         clock: None,
     };
     let text = serde_json::to_string(&line).unwrap();
+    // The scores by ARKit name, in ARKit's order.
+    assert!(
+        text.contains(r#""blendshapes":{"eyeBlinkLeft":0.0,"eyeLookDownLeft":0.015625,"#),
+        "{text}"
+    );
+    assert!(text.contains(r#""tongueOut":0.796875}"#), "{text}");
     assert!(
         !text.contains("clock"),
         "a usable clock is not mentioned: {text}"

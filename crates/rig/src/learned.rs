@@ -2,7 +2,9 @@
 //! read against its rest level so that a resting face reads ~0: the user's calibrated neutral
 //! scores when the profile has them, else the level the score rests at, learnt on the fly (a low
 //! percentile of the last 30 s — the model gives many shapes a resting score well above 0, such
-//! as `eyeSquint*` ≈ 0.4 and `browDown*` ≈ 0.1 on relaxed faces).
+//! as `eyeSquint*` ≈ 0.4 and `browDown*` ≈ 0.1 on relaxed faces). A learnt level is capped at
+//! what a neutral face can rest at ([`rest_ceiling`]), so a face that smiles from the first frame
+//! (or a single photo) still reads its smile.
 
 use std::collections::VecDeque;
 
@@ -42,6 +44,22 @@ const REST_PERCENTILE: f32 = 0.1;
 /// Bound on the history (30 s at 60 fps fits).
 const MAX_HISTORY: usize = 2048;
 
+/// The highest level a shape's score rests at on a neutral face. Measured (10th percentile of
+/// the Face Landmarker's scores over six GRID speakers and two photos, `kamen-tracker --jsonl`):
+/// `eyeSquint*` up to 0.65, `browOuterUp*` 0.51, `eyeLook*` 0.32, `eyeBlink*` 0.15, every other
+/// shape ≤ 0.17 and most ≤ 0.02; the ceilings leave a margin above those.
+pub fn rest_ceiling(shape: usize) -> f32 {
+    let name = ARKIT_BLENDSHAPES[shape];
+    if ["eyeSquint", "browOuterUp", "eyeLook"]
+        .iter()
+        .any(|prefix| name.starts_with(prefix))
+    {
+        0.75
+    } else {
+        0.3
+    }
+}
+
 /// Where each score rests for this user.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct RestLevels {
@@ -68,7 +86,10 @@ impl RestLevels {
             for (c, (_, s)) in column.iter_mut().zip(&self.history) {
                 *c = s[shape];
             }
-            *column.select_nth_unstable_by(k, f32::total_cmp).1
+            column
+                .select_nth_unstable_by(k, f32::total_cmp)
+                .1
+                .min(rest_ceiling(shape))
         })
     }
 
@@ -120,6 +141,14 @@ mod tests {
             rest.update(9_000_000, &[0.0; 52], Some(&calibrated)),
             calibrated
         );
+        // A face smiling from the first frame on still smiles.
+        let smile = index("mouthSmileLeft");
+        let mut grin = [0.0; 52];
+        grin[smile] = 0.9;
+        let mut fresh = RestLevels::default();
+        let levels = fresh.update(0, &grin, None);
+        assert_eq!(levels[smile], rest_ceiling(smile));
+        assert!(relative(0.9, levels[smile]) > 0.8);
         // History older than the window is forgotten.
         let later = rest.update(60_000_000, &[0.1; 52], None);
         assert_eq!(later[squint], 0.1);

@@ -46,20 +46,16 @@ fn auc(score: &[f32], positive: &[usize], negative: &[usize]) -> f64 {
     total / (positive.len() * negative.len()) as f64
 }
 
-/// Every GRID clip's frames as the Face Landmarker saw them (run once for both tests), with the
-/// frame size.
-fn clips() -> &'static [(
+/// A GRID clip, its frame size and what the Face Landmarker saw on each frame.
+type SeenClip = (
     kamen_testdata::GridClip,
     (u32, u32),
     Vec<Option<common::Seen>>,
-)] {
-    static CLIPS: std::sync::OnceLock<
-        Vec<(
-            kamen_testdata::GridClip,
-            (u32, u32),
-            Vec<Option<common::Seen>>,
-        )>,
-    > = std::sync::OnceLock::new();
+);
+
+/// Every GRID clip's frames as the Face Landmarker saw them (run once for both tests).
+fn clips() -> &'static [SeenClip] {
+    static CLIPS: std::sync::OnceLock<Vec<SeenClip>> = std::sync::OnceLock::new();
     CLIPS.get_or_init(|| {
         grid_clips()
             .into_iter()
