@@ -27,6 +27,7 @@ mod material;
 mod mesh;
 pub mod model;
 pub mod morph;
+pub mod morph_names;
 pub mod mtoon;
 mod order;
 pub mod skeleton;

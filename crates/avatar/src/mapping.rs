@@ -6,6 +6,9 @@ use glam::{EulerRot, Quat, Vec3};
 use crate::config::{Config, ConfigError, Curve, KamenConfig, ThesisConfig};
 use crate::face::{Face, LegacyField, Param};
 use crate::model::{Avatar, Format};
+use crate::morph_names::{
+    default_morph_input, is_mouth_open, normalize_morph_name, vrm_expression_input,
+};
 use crate::skeleton::{Pose, world_matrices};
 use kamen_protocol::{ARKIT_BLENDSHAPES, Legacy};
 
@@ -25,7 +28,7 @@ impl Input {
         }
     }
 
-    fn shape_or(shape: &str, terms: &[(Param, f32)]) -> Input {
+    pub(crate) fn shape_or(shape: &str, terms: &[(Param, f32)]) -> Input {
         Input {
             shape: Some(shape.to_string()),
             terms: terms.to_vec(),
@@ -285,17 +288,6 @@ fn normalize_bone_name_into(name: &str, out: &mut String) {
     }
 }
 
-/// Morph target name without its group prefix and VALID's `_h` suffix, lower case, letters
-/// and digits only: `h_expressions.MouthOpen_h` → `mouthopen`.
-pub fn normalize_morph_name(name: &str) -> String {
-    let tail = name.rsplit(['.', ':', '|']).next().unwrap_or(name);
-    let tail = tail.strip_suffix("_h").unwrap_or(tail);
-    tail.chars()
-        .filter(char::is_ascii_alphanumeric)
-        .collect::<String>()
-        .to_ascii_lowercase()
-}
-
 /// The node a role names: VRM humanoid first, then common bone names (skin joints preferred).
 pub fn find_bone(avatar: &Avatar, role: Role) -> Option<usize> {
     BoneFinder::new(avatar).find(avatar, role)
@@ -339,133 +331,6 @@ impl BoneFinder {
             .copied()
             .find(|&n| self.is_joint[n])
             .or(matches.first().copied())
-    }
-}
-
-/// What kamen's own parameters give for an ARKit shape when a frame has no `shapes` entry.
-fn arkit_fallback(name: &str) -> Vec<(Param, f32)> {
-    use Param::*;
-    match name {
-        "jawOpen" => vec![(MouthOpen, 1.0)],
-        "eyeBlinkLeft" => vec![(BlinkL, 1.0)],
-        "eyeBlinkRight" => vec![(BlinkR, 1.0)],
-        "mouthSmileLeft" => vec![(SmileL, 1.0)],
-        "mouthSmileRight" => vec![(SmileR, 1.0)],
-        "browInnerUp" => vec![(BrowUpL, 0.5), (BrowUpR, 0.5)],
-        "browOuterUpLeft" => vec![(BrowUpL, 1.0)],
-        "browOuterUpRight" => vec![(BrowUpR, 1.0)],
-        "browDownLeft" => vec![(BrowUpL, -1.0)],
-        "browDownRight" => vec![(BrowUpR, -1.0)],
-        "mouthFunnel" => vec![(VisemeO, 1.0)],
-        "mouthPucker" => vec![(VisemeU, 1.0)],
-        "mouthStretchLeft" | "mouthStretchRight" => vec![(MouthWide, 1.0)],
-        // Gaze x > 0 is towards the subject's left: outwards for the left eye, in for the right.
-        "eyeLookOutLeft" => vec![(GazeLX, 1.0)],
-        "eyeLookInLeft" => vec![(GazeLX, -1.0)],
-        "eyeLookInRight" => vec![(GazeRX, 1.0)],
-        "eyeLookOutRight" => vec![(GazeRX, -1.0)],
-        "eyeLookUpLeft" => vec![(GazeLY, 1.0)],
-        "eyeLookDownLeft" => vec![(GazeLY, -1.0)],
-        "eyeLookUpRight" => vec![(GazeRY, 1.0)],
-        "eyeLookDownRight" => vec![(GazeRY, -1.0)],
-        _ => Vec::new(),
-    }
-}
-
-/// Whether a normalized morph name is a way of saying "mouth open".
-fn is_mouth_open(normalized: &str) -> bool {
-    matches!(normalized, "jawopen" | "mouthopen" | "openmouth")
-}
-
-/// The default input for a morph target name, if kamen knows it.
-fn default_morph_input(name: &str, aa_from_open: bool) -> Option<Input> {
-    use Param::*;
-    let n = normalize_morph_name(name);
-    let arkit = |key: &str| {
-        ARKIT_BLENDSHAPES
-            .iter()
-            .find(|a| a.to_ascii_lowercase() == key)
-            .copied()
-    };
-    // ARKit names, also with `_L`/`_R` for Left/Right.
-    let side = |suffix: &str| -> Option<&'static str> {
-        let base = n.strip_suffix(suffix)?;
-        arkit(&format!(
-            "{base}{}",
-            if suffix == "l" { "left" } else { "right" }
-        ))
-    };
-    if let Some(a) = arkit(&n).or_else(|| side("l")).or_else(|| side("r")) {
-        return Some(Input::shape_or(a, &arkit_fallback(a)));
-    }
-    let input = match n.as_str() {
-        "mouthopen" | "openmouth" => Input::shape_or("jawOpen", &[(MouthOpen, 1.0)]),
-        "surprised" => Input::param(MouthOpen),
-        "leyeclose" | "eyeclosel" | "eyecloseleft" | "lefteyeclose" | "blinkleft" | "blinkl"
-        | "fcleyeclosel" | "fcleyecloseleft" => Input::shape_or("eyeBlinkLeft", &[(BlinkL, 1.0)]),
-        "reyeclose" | "eyecloser" | "eyecloseright" | "righteyeclose" | "blinkright" | "blinkr"
-        | "fcleyecloser" | "fcleyecloseright" => Input::shape_or("eyeBlinkRight", &[(BlinkR, 1.0)]),
-        "blink" | "eyeclose" | "eyesclosed" | "fcleyeclose" => Input {
-            shape: None,
-            terms: vec![(BlinkL, 0.5), (BlinkR, 0.5)],
-        },
-        "lsmileopen" | "smileleft" | "smilel" | "lsmile" => {
-            Input::shape_or("mouthSmileLeft", &[(SmileL, 1.0)])
-        }
-        "rsmileopen" | "smileright" | "smiler" | "rsmile" => {
-            Input::shape_or("mouthSmileRight", &[(SmileR, 1.0)])
-        }
-        "smile" | "happy" | "joy" | "fclalljoy" => Input {
-            shape: None,
-            terms: vec![(SmileL, 0.5), (SmileR, 0.5)],
-        },
-        "lbrowup" | "browupl" | "browupleft" => {
-            Input::shape_or("browOuterUpLeft", &[(BrowUpL, 1.0)])
-        }
-        "rbrowup" | "browupr" | "browupright" => {
-            Input::shape_or("browOuterUpRight", &[(BrowUpR, 1.0)])
-        }
-        "lbrowdown" | "browdownl" => Input::shape_or("browDownLeft", &[(BrowUpL, -1.0)]),
-        "rbrowdown" | "browdownr" => Input::shape_or("browDownRight", &[(BrowUpR, -1.0)]),
-        "aa" | "a" | "aeaa" | "fclmtha" | "visemeaa" => {
-            Input::param(if aa_from_open { MouthOpen } else { VisemeA })
-        }
-        "ih" | "i" | "tdi" | "fclmthi" | "visemeih" => Input::param(VisemeI),
-        "ou" | "u" | "uwu" | "fclmthu" | "visemeou" => Input::param(VisemeU),
-        "ee" | "e" | "axe" | "fclmthe" | "visemeee" => Input::param(VisemeE),
-        "oh" | "o" | "aoa" | "fclmtho" | "visemeoh" => Input::param(VisemeO),
-        // VRM's gaze expressions (lookAt type "expression"): the avatar's own left is the
-        // subject's left, as for the head; the weight's clamp to 0..1 keeps each one-sided.
-        "lookleft" => both_eyes(GazeLX, GazeRX, 1.0),
-        "lookright" => both_eyes(GazeLX, GazeRX, -1.0),
-        "lookup" => both_eyes(GazeLY, GazeRY, 1.0),
-        "lookdown" => both_eyes(GazeLY, GazeRY, -1.0),
-        _ => return None,
-    };
-    Some(input)
-}
-
-/// The default input of a VRM expression: as a morph of that name, except `surprised`, a
-/// whole-face expression (often blocking the mouth) that follows wide-open eyes rather than
-/// the mouth.
-fn vrm_expression_input(name: &str, aa_from_open: bool) -> Option<Input> {
-    if name == "surprised" {
-        return Some(Input {
-            shape: None,
-            terms: vec![
-                (Param::Shape("eyeWideLeft".into()), 0.5),
-                (Param::Shape("eyeWideRight".into()), 0.5),
-            ],
-        });
-    }
-    default_morph_input(name, aa_from_open)
-}
-
-/// The mean of a gaze component over both eyes, times `sign`.
-fn both_eyes(left: Param, right: Param, sign: f32) -> Input {
-    Input {
-        shape: None,
-        terms: vec![(left, 0.5 * sign), (right, 0.5 * sign)],
     }
 }
 

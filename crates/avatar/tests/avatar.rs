@@ -307,6 +307,91 @@ fn weight(avatar: &Avatar, pose: &Pose, name: &str) -> f32 {
     pose.weights[mi][ti]
 }
 
+/// Drives each ARKit shape alone at 0.7 and returns, per shape, the targets that moved.
+fn targets_each_shape_moves(avatar: &Avatar) -> Vec<(&'static str, Vec<String>)> {
+    let rig = Rig::new(avatar, None).unwrap();
+    kamen_protocol::ARKIT_BLENDSHAPES
+        .iter()
+        .map(|&shape| {
+            let mut f = face();
+            f.shapes.insert(shape.into(), 0.7);
+            let mut pose = Pose::rest(avatar);
+            rig.apply(avatar, &f, &mut pose);
+            let moved = avatar
+                .meshes
+                .iter()
+                .zip(&pose.weights)
+                .flat_map(|(m, w)| {
+                    m.target_names
+                        .iter()
+                        .zip(w)
+                        .filter(|(_, w)| **w != 0.0)
+                        .map(|(n, w)| format!("{n}={w}"))
+                })
+                .collect();
+            (shape, moved)
+        })
+        .collect()
+}
+
+#[test]
+fn every_arkit_shape_drives_its_own_target_on_kamen_and_its_counterpart_on_valid() {
+    let path = kamen_testdata::workspace_root().join("assets/avatars/kamen.glb");
+    let kamen = load_file(&path).unwrap();
+    for (shape, moved) in targets_each_shape_moves(&kamen) {
+        assert_eq!(moved, [format!("{shape}=0.7")], "{shape}");
+    }
+    let valid = load_file(&kamen_testdata::avatar_path(
+        "valid_white_m_1_casual.plain.glb",
+    ))
+    .unwrap();
+    let moved = targets_each_shape_moves(&valid);
+    let by_shape = |shape: &str| &moved.iter().find(|(s, _)| *s == shape).unwrap().1;
+    for (shape, expected) in [
+        (
+            "browInnerUp",
+            &["h_expressions.RbrowUp_h=0.7", "h_expressions.LbrowUp_h=0.7"][..],
+        ),
+        ("browOuterUpLeft", &["h_expressions.LLbrowUp_h=0.7"]),
+        ("jawLeft", &["h_expressions.Ljaw_h=0.7"]),
+        (
+            "cheekPuff",
+            &["h_expressions.Rblow_h=0.7", "h_expressions.Lblow_h=0.7"],
+        ),
+        ("tongueOut", &["h_teeth.OutMiddle_tg_h=0.7"]),
+    ] {
+        assert_eq!(by_shape(shape), expected, "{shape}");
+    }
+    // VALID has no counterpart for these (its eyes turn on bones; its visemes follow kamen's).
+    let unmapped: Vec<&str> = moved
+        .iter()
+        .filter(|(_, m)| m.is_empty())
+        .map(|(s, _)| *s)
+        .collect();
+    assert_eq!(
+        unmapped,
+        [
+            "eyeLookDownLeft",
+            "eyeLookInLeft",
+            "eyeLookOutLeft",
+            "eyeLookUpLeft",
+            "eyeLookDownRight",
+            "eyeLookInRight",
+            "eyeLookOutRight",
+            "eyeLookUpRight",
+            "mouthClose",
+            "mouthFunnel",
+            "mouthStretchLeft",
+            "mouthStretchRight",
+            "mouthShrugUpper",
+            "mouthPressLeft",
+            "mouthPressRight",
+            "cheekSquintLeft",
+            "cheekSquintRight",
+        ]
+    );
+}
+
 #[test]
 fn without_a_config_jaw_and_eyelids_follow_morphs_when_the_avatar_has_them_else_bones() {
     // kamen's own avatar has both: Jaw and eyelid joints, and jawOpen / eyeBlink* targets.
@@ -631,7 +716,8 @@ fn robot_expressive_bones_and_morphs() {
 
 #[test]
 fn name_normalization() {
-    use kamen_avatar::mapping::{normalize_bone_name, normalize_morph_name};
+    use kamen_avatar::mapping::normalize_bone_name;
+    use kamen_avatar::morph_names::normalize_morph_name;
     assert_eq!(normalize_bone_name("mixamorig:Head"), "head");
     assert_eq!(normalize_bone_name("Bip001 Head"), "head");
     assert_eq!(normalize_bone_name("J_Bip_C_Head"), "head");
