@@ -17,7 +17,7 @@ use crate::handoff::{Handoff, Popped};
 use crate::idle::{IDLE_FPS, IdleFace};
 use crate::log;
 use crate::outputs::Outputs;
-use crate::preview::PreviewFrame;
+use crate::preview::{BARS, PreviewFrame, strongest_shapes};
 use crate::publish::RelayStatus;
 use crate::record::Recording;
 use crate::source::{Frame, now_us, sleep_until};
@@ -95,6 +95,7 @@ impl Pipeline {
                     fps: figures.fps,
                     inference_ms: figures.inference_ms,
                     calibration: calibration.as_ref().map(Calibration::progress),
+                    shapes: strongest_shapes(&record.params.shapes, BARS),
                 });
             }
             if self.progress && progress.due(now) {
