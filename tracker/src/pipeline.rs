@@ -17,7 +17,7 @@ use crate::handoff::{Handoff, Popped};
 use crate::idle::{IDLE_FPS, IdleFace};
 use crate::log;
 use crate::outputs::Outputs;
-use crate::preview::PreviewFrame;
+use crate::preview::{BARS, PreviewFrame, strongest_shapes};
 use crate::publish::RelayStatus;
 use crate::record::Recording;
 use crate::source::{Frame, now_us, sleep_until};
@@ -65,8 +65,12 @@ impl Pipeline {
             let analysis = self.analyzer.analyze(&frame)?;
             let inference = started.elapsed();
             let landmarks = analysis.landmarks.filter(|_| analysis.params.face);
-            if let (Some(run), Some(points)) = (&mut calibration, &landmarks)
-                && let Some(profile) = run.push(points, frame.width, frame.height)
+            let face = landmarks.as_deref().map(|landmarks| kamen_rig::FaceInput {
+                landmarks,
+                shapes: analysis.blendshapes.as_ref().map(|b| &b.0),
+            });
+            if let (Some(run), Some(face)) = (&mut calibration, face)
+                && let Some(profile) = run.push(face, frame.width, frame.height)
             {
                 self.finish_calibration(profile)?;
                 calibration = None;
@@ -76,6 +80,7 @@ impl Pipeline {
                 t_us: frame.t_us,
                 face: landmarks.is_some(),
                 landmarks,
+                blendshapes: analysis.blendshapes.filter(|_| analysis.params.face),
                 params: analysis.params,
                 clock: frame.clock,
             };
@@ -90,6 +95,7 @@ impl Pipeline {
                     fps: figures.fps,
                     inference_ms: figures.inference_ms,
                     calibration: calibration.as_ref().map(Calibration::progress),
+                    shapes: strongest_shapes(&record.params.shapes, BARS),
                 });
             }
             if self.progress && progress.due(now) {
@@ -278,6 +284,7 @@ impl IdlePlayback<'_> {
                 t_us,
                 face: true,
                 landmarks: None,
+                blendshapes: None,
                 params: params.to_frame(seq, t_us, &self.source_id),
                 clock: note,
             };
