@@ -1,12 +1,18 @@
 #!/usr/bin/env bash
 # kamen-tracker's end-to-end frame rate on the six GRID clips (--fast to a JSONL file, to a real
 # relay, with the preview under Xvfb; paced for reference), side by side with a tracker built
-# as the thesis's was (OpenCV + MediaPipe Python) in the same run. JSON lines on stdout, also
-# kept in bench/results/tracker_fps.jsonl. Needs scripts/setup.sh --test (MediaPipe venv, Xvfb).
+# as the thesis's was (OpenCV + MediaPipe Python) in the same run. With --landmarker instead:
+# the Face Landmarker tracker against MediaPipe's own on a 600-frame clip (fps, peak memory,
+# time to the first line; bench/tracker_landmarker.py). JSON lines on stdout, also kept in
+# bench/results/. Needs scripts/setup.sh --test (MediaPipe venv, Xvfb).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # shellcheck source=scripts/env.sh
 source scripts/env.sh
 cargo build --quiet --release -p kamen-tracker -p kamen-relay
 mkdir -p bench/results
-python3 bench/tracker_fps.py | tee bench/results/tracker_fps.jsonl
+if [[ "${1:-}" == "--landmarker" ]]; then
+    python3 bench/tracker_landmarker.py | tee bench/results/tracker_landmarker.jsonl
+else
+    python3 bench/tracker_fps.py | tee bench/results/tracker_fps.jsonl
+fi
