@@ -3,10 +3,15 @@
 // jaw every frame, the three.js camera moved until the avatar covers as much of the screen as in
 // kamen. Per avatar: frames/s of each (median of alternating rounds), their ratio, both
 // coverages, and the CPU the renderer and GPU processes spent per frame (SwiftShader shades in
-// the GPU process). Then the time to the first drawn frame of each page, and kamen with 1, 2, 4
-// and 8 avatars. Prints JSON lines; exits 1 when kamen is slower than three.js on any avatar.
+// the GPU process). The page not being measured is frozen (headless Chromium keeps every tab
+// visible and drawing: unfrozen, the two pages would share the machine during each other's
+// measurement). Then the time from navigation to the first drawn frame of kamen.glb in each page
+// (fresh pages, alternated), and kamen with 1, 2, 4 and 8 avatars (kamen.glb and the VALID
+// avatars): frame time and coverage against one avatar's. Prints JSON lines; exits 1 when kamen
+// is slower than three.js on any avatar, starts later, or 8 avatars take more than twice one
+// avatar's frame time per covered pixel.
 //
-//   node bench/animator_vs_three.mjs [--seconds 5] [--rounds 3] [--only NAME]
+//   node bench/animator_vs_three.mjs [--seconds 5] [--rounds 3] [--only NAME (that avatar alone)]
 // Needs scripts/build-web.sh and cargo build --release -p kamen-relay.
 
 import { createReadStream, existsSync, readFileSync, readdirSync, statSync, writeFileSync } from 'node:fs';
@@ -28,6 +33,7 @@ const { values: opts } = parseArgs({
   },
 });
 const SECONDS = Number(opts.seconds);
+const FIRST_FRAME_RUNS = 3;
 const ROUNDS = Number(opts.rounds);
 const VIEWPORT = { width: 1280, height: 720 };
 
@@ -112,6 +118,12 @@ async function coverage(page, capture) {
 const KAMEN_CAPTURE = '() => window.kamenCapture()';
 const THREE_CAPTURE = '() => window.bench.capture()';
 
+/** Freezes a page (no tasks, timers or frames) or lets it run again, through CDP. */
+async function setFrozen(page, frozen) {
+  page.cdp ??= await page.context().newCDPSession(page);
+  await page.cdp.send('Page.setWebLifecycleState', { state: frozen ? 'frozen' : 'active' });
+}
+
 /** Frames/s over SECONDS and the CPU each browser process type spent per frame. */
 async function measure(page, frames, profile) {
   const cpu0 = cpuByType(profile);
@@ -126,26 +138,38 @@ async function measure(page, frames, profile) {
   return { fps: (n * 1000) / (t1 - t0), cpuMsPerFrame: perFrame };
 }
 
-/** A publisher moving the head and the jaw every 16 ms, as the three.js page does. */
+/**
+ * A publisher moving the head and the jaw every 16 ms, as the three.js page does. The frames are
+ * made and sent by the publisher's own page on its timer: a round trip from Node per frame
+ * (page.evaluate) cost the machine more CPU than kamen's page spends on a frame, and the
+ * three.js page pays nothing like it.
+ */
 async function drive(browser, relay, channel, page) {
   const pub = await publisher(browser, relay, channel, page);
-  let stop = false;
-  const running = (async () => {
-    while (!stop) {
+  await pub.page.evaluate(() => {
+    let seq = 0;
+    window.driving = setInterval(() => {
       const s = Math.sin(Date.now() / 240);
-      await pub.send({
+      seq += 1;
+      window.pub.send(JSON.stringify({
+        v: 1, seq, t_us: Date.now() * 1000, source: 'bench', face: true,
         head: { yaw: 0.3 * s, pitch: 0.1 * s, roll: 0, x: 0, y: 0, z: 0 },
         mouth: { open: 0.5 + 0.5 * s, wide: 0, smile_l: 0, smile_r: 0, visemes: { a: 0, i: 0, u: 0, e: 0, o: 0 } },
-      });
-      await sleep(16);
-    }
-  })();
-  return async () => { stop = true; await running; await pub.close(); };
+      }));
+    }, 16);
+  });
+  return async () => {
+    await pub.page.evaluate(() => clearInterval(window.driving));
+    await pub.close();
+  };
 }
 
 async function openKamen(browser, relay, avatars, channel) {
   const page = await browser.newPage({ viewport: VIEWPORT });
-  await page.goto(`${relay.url}/?avatar=${avatars.map((a) => `/avatars/${a}`).join(',')}&gui=0&background=transparent&channel=${channel}`);
+  // A VRM as plain glTF (`vrm=0`), as the three.js page draws it with GLTFLoader; what MToon,
+  // outlines and springs add is bench/vrm_cost.mjs's measure.
+  const plain = avatars.some((a) => a.endsWith('.vrm')) ? '&vrm=0' : '';
+  await page.goto(`${relay.url}/?avatar=${avatars.map((a) => `/avatars/${a}`).join(',')}&gui=0&background=transparent&channel=${channel}${plain}`);
   await waitHook(page, () => window.kamen && window.kamen.ready && window.kamen.frames > 5, null, 180000);
   const k = await page.evaluate(() => window.kamen);
   const error = k.avatars.find((a) => a.error)?.error;
@@ -176,6 +200,68 @@ async function matchCoverage(page, target) {
   return best.c;
 }
 
+/** Navigation to the first drawn frame of kamen.glb, kamen vs three.js, fresh pages alternated. */
+async function firstFrames(browser, relay, server) {
+  const runs = { kamen: [], three: [] };
+  for (let i = 0; i < FIRST_FRAME_RUNS; i += 1) {
+    for (const who of i % 2 ? ['three', 'kamen'] : ['kamen', 'three']) {
+      const page = await browser.newPage({ viewport: VIEWPORT });
+      if (who === 'kamen') {
+        await page.goto(`${relay.url}/?gui=0&background=transparent&channel=first${i}`);
+        await page.waitForFunction(() => window.kamen?.first_frame_ms != null, null, { timeout: 180000 });
+        runs.kamen.push(await page.evaluate(() => window.kamen.first_frame_ms));
+      } else {
+        await page.goto(`${server.url}/page/index.html?avatar=/avatars/kamen.glb`);
+        await page.waitForFunction(() => window.bench?.firstFrameMs != null || window.bench?.error, null, { timeout: 180000 });
+        runs.three.push(await page.evaluate(() => window.bench.firstFrameMs));
+      }
+      await page.close();
+    }
+  }
+  const kamenMs = median(runs.kamen);
+  const threeMs = median(runs.three);
+  emit({
+    bench: 'animator_first_frame', avatar: 'kamen.glb', kamen_ms: +kamenMs.toFixed(0),
+    three_ms: +threeMs.toFixed(0), ratio: +(kamenMs / threeMs).toFixed(2), floor: 1.0,
+    kamen_runs_ms: runs.kamen.map(Math.round), three_runs_ms: runs.three.map(Math.round),
+  });
+  return kamenMs > threeMs;
+}
+
+/** kamen with 1, 2, 4 and 8 avatars: frame time and coverage against one avatar's. */
+async function manyAvatars(browser, relay) {
+  const cast = ['kamen.glb', 'valid_white_m_1_casual.plain.glb', 'robot_expressive.glb',
+    'valid_asian_f_1_default.plain.glb'];
+  let one;
+  let failed = false;
+  for (const n of [1, 2, 4, 8]) {
+    const avatars = Array.from({ length: n }, (_, i) => cast[i % cast.length]);
+    const channel = `many${n}`;
+    const kamen = await openKamen(browser, relay, avatars, channel);
+    if (kamen.error) throw new Error(`kamen could not load ${avatars}: ${kamen.error}`);
+    const stopDriving = await drive(browser, relay, channel, kamen.page);
+    await sleep(1500);
+    const covered = await coverage(kamen.page, KAMEN_CAPTURE);
+    const runs = [];
+    for (let round = 0; round < ROUNDS; round += 1) runs.push(await measure(kamen.page, () => window.kamen.frames, profile));
+    await stopDriving();
+    await kamen.page.close();
+    const frameMs = 1000 / median(runs.map((r) => r.fps));
+    one ??= { frameMs, covered };
+    const timeRatio = frameMs / one.frameMs;
+    const coverageRatio = covered / one.covered;
+    // Frame time per covered pixel against one avatar's: at most 2× for 8 avatars.
+    const perPixel = timeRatio / Math.max(coverageRatio, 1e-6);
+    if (n === 8) failed = perPixel > 2;
+    emit({
+      bench: 'animator_avatars', avatars: n, frame_ms: +frameMs.toFixed(1), coverage: +covered.toFixed(4),
+      frame_time_vs_one: +timeRatio.toFixed(2), coverage_vs_one: +coverageRatio.toFixed(2),
+      frame_time_per_coverage_vs_one: +perPixel.toFixed(2), floor_for_8: 2.0,
+    });
+  }
+  return failed;
+}
+
 const median = (xs) => [...xs].sort((a, b) => a - b)[Math.floor(xs.length / 2)];
 const emit = (o) => console.log(JSON.stringify({ rev: gitRevision(), ...o }));
 
@@ -203,12 +289,15 @@ try {
       const order = round % 2 ? ['three', 'kamen'] : ['kamen', 'three'];
       for (const who of order) {
         const page = who === 'kamen' ? kamen.page : three.page;
+        await setFrozen(who === 'kamen' ? three.page : kamen.page, true);
+        await setFrozen(page, false);
         await page.bringToFront();
         await sleep(500);
         const frames = who === 'kamen' ? () => window.kamen.frames : () => window.bench.frames;
         runs[who].push(await measure(page, frames, profile));
       }
     }
+    await setFrozen(kamen.page, false);
     await stopDriving();
     const stats = await kamen.page.evaluate(() => ({
       ...window.kamen.stage_ms,
@@ -228,6 +317,10 @@ try {
       kamen_stage_ms: stats, rounds: ROUNDS, seconds: SECONDS,
     });
   }
+  if (!opts.only) {
+    failed = (await firstFrames(browser, relay, server)) || failed;
+    failed = (await manyAvatars(browser, relay)) || failed;
+  }
 } finally {
   await close();
   await server.close();
@@ -235,6 +328,6 @@ try {
   removeDir(extra);
 }
 if (failed) {
-  console.error('kamen-animator is slower than three.js on at least one avatar (floor 1.0×)');
+  console.error('a floor was missed: kamen slower than three.js on an avatar, a later first frame, or 8 avatars over 2× per covered pixel');
   process.exit(1);
 }

@@ -235,6 +235,23 @@ struct Draw {
     geometry: SkinnedGeometry,
     material: usize,
     morpher: Option<Morpher>,
+    /// Drawn in the first, opaque part of the order, sorted nearest first each frame.
+    opaque: bool,
+    /// The centre of the primitive's bounds at rest, in its mesh's space.
+    center: GVec3,
+}
+
+/// The centre of `positions`' bounding box.
+fn bounds_center(positions: &[GVec3]) -> GVec3 {
+    let (min, max) = positions.iter().fold(
+        (GVec3::splat(f32::MAX), GVec3::splat(f32::MIN)),
+        |(min, max), p| (min.min(*p), max.max(*p)),
+    );
+    if positions.is_empty() {
+        GVec3::ZERO
+    } else {
+        0.5 * (min + max)
+    }
 }
 
 /// An avatar on the GPU with its mapping, pose and jitter buffer.
@@ -315,6 +332,8 @@ impl GpuAvatar {
                     geometry: SkinnedGeometry::new(context, prim, skin.clone()),
                     material: prim.material.unwrap_or(usize::MAX),
                     morpher: (!prim.targets.is_empty()).then(|| Morpher::new(prim)),
+                    opaque: true,
+                    center: bounds_center(&prim.positions),
                 });
             }
         }
@@ -330,6 +349,11 @@ impl GpuAvatar {
             let material = if transparent { 0 } else { d.material };
             (transparent, queue, program, material)
         });
+        for d in &mut draws {
+            let toon = mtoon.get(d.material).and_then(Option::as_ref);
+            let plain = materials.get(d.material).unwrap_or(&fallback_material);
+            d.opaque = !toon.map_or(plain.transparent, MToonSurface::transparent);
+        }
         let head = rig.head;
         let rest_head = kamen_avatar::head_bounds(&avatar, head, GMat4::IDENTITY)
             .map(|(h, _)| h)
@@ -438,8 +462,11 @@ impl GpuAvatar {
     }
 
     pub fn render(&self, camera: &Camera, lights: &[&dyn Light], scene: &SceneLights) {
-        // In the order sorted at creation; MToon outlines right after their surfaces.
-        for draw in &self.draws {
+        // In the order sorted at creation, but the opaque draws nearest first, as three.js
+        // orders them: a software rasterizer (SwiftShader) skips the hidden fragments of later
+        // draws by their depth, so a face drawn before the head behind it saves shading.
+        // MToon outlines right after their surfaces.
+        for draw in self.draw_order(camera).into_iter().map(|i| &self.draws[i]) {
             match self.mtoon_of(draw.material) {
                 Some(surface) => {
                     for pass in surface.surface_passes(&self.mtoon_textures, scene) {
@@ -464,6 +491,28 @@ impl GpuAvatar {
                 }
             }
         }
+    }
+
+    /// Indices into `draws`: the opaque ones by distance from `camera` (a stable sort, so
+    /// equally near draws keep their grouping by program and material), then the blended ones.
+    fn draw_order(&self, camera: &Camera) -> Vec<usize> {
+        let view = GMat4::from_cols_array_2d(&camera.view().into());
+        let opaque = self.draws.iter().take_while(|d| d.opaque).count();
+        let depth: Vec<f32> = self.draws[..opaque]
+            .iter()
+            .map(|d| {
+                // Skinned vertices are placed by their joints; their bind pose is the model's.
+                let world = match d.geometry.skin {
+                    Some(_) => self.placement,
+                    None => self.world[d.node],
+                };
+                -view.transform_point3(world.transform_point3(d.center)).z
+            })
+            .collect();
+        let mut order: Vec<usize> = (0..opaque).collect();
+        order.sort_by(|&a, &b| depth[a].total_cmp(&depth[b]));
+        order.extend(opaque..self.draws.len());
+        order
     }
 
     fn mtoon_of(&self, material: usize) -> Option<&MToonSurface> {
