@@ -11,7 +11,8 @@
 // is slower than three.js on any avatar, starts later, or 8 avatars take more than twice one
 // avatar's frame time per covered pixel.
 //
-//   node bench/animator_vs_three.mjs [--seconds 5] [--rounds 3] [--only NAME (that avatar alone)]
+//   node bench/animator_vs_three.mjs [--seconds 5] [--rounds 3] [--only AVATAR]
+//       [--sections avatars,first,many]
 // Needs scripts/build-web.sh and cargo build --release -p kamen-relay.
 
 import { createReadStream, existsSync, readFileSync, readdirSync, statSync, writeFileSync } from 'node:fs';
@@ -30,10 +31,11 @@ const { values: opts } = parseArgs({
     seconds: { type: 'string', default: '5' },
     rounds: { type: 'string', default: '3' },
     only: { type: 'string' },
+    sections: { type: 'string', default: 'avatars,first,many' },
   },
 });
 const SECONDS = Number(opts.seconds);
-const FIRST_FRAME_RUNS = 3;
+const FIRST_FRAME_RUNS = 5;
 const ROUNDS = Number(opts.rounds);
 const VIEWPORT = { width: 1280, height: 720 };
 
@@ -270,7 +272,8 @@ const server = await referenceServer();
 const { browser, close, profile } = await launchBrowser();
 let failed = false;
 try {
-  for (const [index, avatar] of AVATARS.entries()) {
+  const sections = opts.sections.split(',');
+  for (const [index, avatar] of (sections.includes('avatars') ? AVATARS : []).entries()) {
     const channel = `vs${index}`;
     const kamen = await openKamen(browser, relay, [avatar], channel);
     if (kamen.error) {
@@ -317,10 +320,8 @@ try {
       kamen_stage_ms: stats, rounds: ROUNDS, seconds: SECONDS,
     });
   }
-  if (!opts.only) {
-    failed = (await firstFrames(browser, relay, server)) || failed;
-    failed = (await manyAvatars(browser, relay)) || failed;
-  }
+  if (sections.includes('first')) failed = (await firstFrames(browser, relay, server)) || failed;
+  if (sections.includes('many')) failed = (await manyAvatars(browser, relay)) || failed;
 } finally {
   await close();
   await server.close();

@@ -114,12 +114,30 @@ fn worker_setup() -> Result<(JsValue, String), String> {
     }
 }
 
+/// The worker index.html started at boot, its scripts already loading, taken by the first load
+/// only (each worker answers one load and is then dropped).
+fn spare_worker() -> Option<Worker> {
+    let global = js_sys::global();
+    let key = JsValue::from("kamenSpareLoader");
+    let worker = Reflect::get(&global, &key)
+        .ok()?
+        .dyn_into::<Worker>()
+        .ok()?;
+    let _ = Reflect::delete_property(global.unchecked_ref::<Object>(), &key);
+    Some(worker)
+}
+
 /// Fetches (or reads) and decodes an avatar off the page's thread. `label` names it in errors.
 pub async fn load(file: AvatarFile<'_>, label: &str, budget_bytes: u64) -> Result<Avatar, String> {
     let (module, script) = worker_setup()?;
-    let options = WorkerOptions::new();
-    options.set_type(WorkerType::Module);
-    let worker = Worker::new_with_options(&script, &options).map_err(js_error)?;
+    let worker = match spare_worker() {
+        Some(worker) => worker,
+        None => {
+            let options = WorkerOptions::new();
+            options.set_type(WorkerType::Module);
+            Worker::new_with_options(&script, &options).map_err(js_error)?
+        }
+    };
     let message = Object::new();
     let set = |key: &str, value: &JsValue| Reflect::set(&message, &key.into(), value);
     set("module", &module).map_err(js_error)?;
