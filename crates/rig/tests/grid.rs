@@ -3,43 +3,13 @@
 
 mod common;
 
+use common::{auc, counts, f1};
+
 use kamen_rig::FaceInput;
 use std::process::{Command, Stdio};
 
 use kamen_rig::{Rig, RigConfig};
 use kamen_testdata::{decode_video, grid_clips};
-
-fn f1(predicted: &[bool], truth: &[usize]) -> f64 {
-    let (mut tp, mut fp, mut fn_) = (0, 0, 0);
-    for (i, &p) in predicted.iter().enumerate() {
-        match (p, truth.contains(&i)) {
-            (true, true) => tp += 1,
-            (true, false) => fp += 1,
-            (false, true) => fn_ += 1,
-            _ => {}
-        }
-    }
-    if tp + fp + fn_ == 0 {
-        1.0
-    } else {
-        2.0 * tp as f64 / (2 * tp + fp + fn_) as f64
-    }
-}
-
-/// Probability that a random positive frame scores above a random negative one (ties count ½).
-fn auc(score: &[f32], positive: &[usize], negative: &[usize]) -> f64 {
-    let mut total = 0.0;
-    for &p in positive {
-        for &n in negative {
-            total += match score[p].partial_cmp(&score[n]) {
-                Some(std::cmp::Ordering::Greater) => 1.0,
-                Some(std::cmp::Ordering::Equal) => 0.5,
-                _ => 0.0,
-            };
-        }
-    }
-    total / (positive.len() * negative.len()) as f64
-}
 
 #[test]
 fn blinks_mouth_and_legacy_on_grid_clips() {
@@ -73,7 +43,7 @@ fn blinks_mouth_and_legacy_on_grid_clips() {
             ));
         }
         let labels = &clip.labels;
-        let blink_f1 = f1(&shut, &labels.eyes_closed_frames);
+        let blink_f1 = f1(counts(&shut, &labels.eyes_closed_frames));
         let mouth_auc = auc(
             &open,
             &labels.mouth_open_frames,

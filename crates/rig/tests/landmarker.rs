@@ -6,45 +6,14 @@
 
 mod common;
 
+use common::{auc, counts, f1};
+
 use kamen_mesh::MeshModel;
 use kamen_protocol::ARKIT_BLENDSHAPES;
 use kamen_rig::learned::index;
 use kamen_rig::{FaceInput, Rig, RigConfig, geometry};
 use kamen_testdata::{decode_video, grid_clips, load_rgb, photo_path};
 use nalgebra::{Matrix3, Rotation3};
-
-/// `(true positives, false positives, false negatives)` of frames predicted shut.
-fn counts(predicted: &[bool], truth: &[usize]) -> (usize, usize, usize) {
-    let tp = predicted
-        .iter()
-        .enumerate()
-        .filter(|(i, p)| **p && truth.contains(i))
-        .count();
-    let fp = predicted.iter().filter(|p| **p).count() - tp;
-    (tp, fp, truth.len() - tp)
-}
-
-fn f1((tp, fp, fn_): (usize, usize, usize)) -> f64 {
-    if tp + fp + fn_ == 0 {
-        1.0
-    } else {
-        2.0 * tp as f64 / (2 * tp + fp + fn_) as f64
-    }
-}
-
-fn auc(score: &[f32], positive: &[usize], negative: &[usize]) -> f64 {
-    let mut total = 0.0;
-    for &p in positive {
-        for &n in negative {
-            total += match score[p].partial_cmp(&score[n]) {
-                Some(std::cmp::Ordering::Greater) => 1.0,
-                Some(std::cmp::Ordering::Equal) => 0.5,
-                _ => 0.0,
-            };
-        }
-    }
-    total / (positive.len() * negative.len()) as f64
-}
 
 /// A GRID clip, its frame size and what the Face Landmarker saw on each frame.
 type SeenClip = (

@@ -80,26 +80,11 @@ fn faces(frames: &[Rgb], model: MeshModel, static_image_mode: bool) -> Vec<Optio
         .collect()
 }
 
+/// The legacy FaceMesh's landmarks of each frame.
 fn run_mesh(frames: &[Rgb], static_mode: bool) -> Vec<Option<Landmarks>> {
-    let config = MeshConfig {
-        static_image_mode: static_mode,
-        model: MeshModel::FaceMesh,
-        ..MeshConfig::default()
-    };
-    let mut mesh = FaceMesh::new(&config).unwrap_or_else(|e| panic!("kamen-mesh: {e}"));
-    frames
-        .iter()
-        .map(|f| {
-            let image = ImageView {
-                width: f.width,
-                height: f.height,
-                data: &f.data,
-            };
-            let faces = mesh
-                .process(image)
-                .unwrap_or_else(|e| panic!("kamen-mesh: {e}"));
-            faces.into_iter().next().map(|face| face.landmarks)
-        })
+    faces(frames, MeshModel::FaceMesh, static_mode)
+        .into_iter()
+        .map(|seen| seen.map(|s| s.landmarks))
         .collect()
 }
 
@@ -165,4 +150,38 @@ pub fn mirror(image: &Rgb) -> Rgb {
 /// Capture time of frame `i` of a 25 fps clip, µs.
 pub fn frame_time(i: usize) -> u64 {
     i as u64 * 40_000
+}
+
+/// `(true positives, false positives, false negatives)` of frames predicted as in `truth`.
+pub fn counts(predicted: &[bool], truth: &[usize]) -> (usize, usize, usize) {
+    let tp = predicted
+        .iter()
+        .enumerate()
+        .filter(|(i, p)| **p && truth.contains(i))
+        .count();
+    let fp = predicted.iter().filter(|p| **p).count() - tp;
+    (tp, fp, truth.len() - tp)
+}
+
+pub fn f1((tp, fp, fn_): (usize, usize, usize)) -> f64 {
+    if tp + fp + fn_ == 0 {
+        1.0
+    } else {
+        2.0 * tp as f64 / (2 * tp + fp + fn_) as f64
+    }
+}
+
+/// Probability that a random positive frame scores above a random negative one (ties count ½).
+pub fn auc(score: &[f32], positive: &[usize], negative: &[usize]) -> f64 {
+    let mut total = 0.0;
+    for &p in positive {
+        for &n in negative {
+            total += match score[p].partial_cmp(&score[n]) {
+                Some(std::cmp::Ordering::Greater) => 1.0,
+                Some(std::cmp::Ordering::Equal) => 0.5,
+                _ => 0.0,
+            };
+        }
+    }
+    total / (positive.len() * negative.len()) as f64
 }
