@@ -11,9 +11,9 @@ import path from 'node:path';
 import { gzipSync } from 'node:zlib';
 
 import {
-  ROOT, checkBuilt, gitRevision, launchBrowser, openAnimator, publisher, removeDir, sleep,
-  startRelay, tempDir,
+  ROOT, checkBuilt, gitRevision, launchBrowser, removeDir, startRelay, tempDir,
 } from '../tests/browser/lib.mjs';
+import { timedRun } from './animator_run.mjs';
 
 const seconds = Number(process.argv[2] ?? 6);
 const AVATAR = 'valid_white_m_1_casual.plain.glb';
@@ -32,41 +32,18 @@ const results = [];
 try {
   const runs = [{ count: 1, query: '' }, { count: 8, query: '' }, { count: 1, query: '&antialias=1' }];
   for (const [run, { count, query }] of runs.entries()) {
-    const channel = `bench${run}`;
     const list = Array(count).fill(`/avatars/${AVATAR}`).join(',');
-    const page = await openAnimator(browser, relay, `avatar=${list}&gui=0&channel=${channel}${query}`,
-      { viewport: { width: 1280, height: 720 }, timeout: 180000 });
-    const pub = await publisher(browser, relay, channel, page);
-    let stop = false;
-    const streaming = (async () => {
-      for (let i = 0; !stop; i += 1) {
+    const { frameMs, updateMs, hook: k } = await timedRun(browser, relay, {
+      query: `avatar=${list}&gui=0${query}`, channel: `bench${run}`, seconds,
+      pose: (i) => {
         const s = Math.sin(i / 6);
-        await pub.send({
+        return {
           head: { yaw: 0.3 * s, pitch: 0.1 * s, roll: 0, x: 0, y: 0, z: 0 },
           eyes: { blink_l: i % 50 < 4 ? 1 : 0, blink_r: i % 50 < 4 ? 1 : 0, gaze_l: [s, 0], gaze_r: [s, 0] },
           mouth: { open: 0.5 + 0.5 * s, wide: 0, smile_l: 0, smile_r: 0, visemes: { a: 0.5, i: 0, u: 0, e: 0, o: 0 } },
-        });
-        await sleep(40);
-      }
-    })();
-    await sleep(1500); // warm up: shaders compiled, frames flowing
-    const start = await page.evaluate(() => ({ frames: window.kamen.frames, t: performance.now() }));
-    const updates = [];
-    const end = Date.now() + seconds * 1000;
-    while (Date.now() < end) {
-      updates.push(await page.evaluate(() => window.kamen.update_ms));
-      await sleep(250);
-    }
-    const k = await page.evaluate(() => ({ frames: window.kamen.frames, t: performance.now(),
-      renderer: window.kamen.renderer, antialias: window.kamen.antialias, messages: window.kamen.messages,
-      latency: window.kamen.latency_ms }));
-    stop = true;
-    await streaming;
-    await pub.close();
-    await page.close();
-    const frames = k.frames - start.frames;
-    const frameMs = (k.t - start.t) / Math.max(1, frames);
-    const updateMs = updates.reduce((a, b) => a + b, 0) / updates.length;
+        };
+      },
+    });
     const result = {
       bench: 'animator_frame', rev: gitRevision(), avatars: count, avatar: AVATAR,
       frame_ms: Number(frameMs.toFixed(2)), fps: Number((1000 / frameMs).toFixed(1)),

@@ -12,9 +12,9 @@ import path from 'node:path';
 import { gzipSync } from 'node:zlib';
 
 import {
-  ROOT, checkBuilt, gitRevision, launchBrowser, openAnimator, publisher, removeDir, sleep,
-  startRelay, tempDir,
+  ROOT, checkBuilt, gitRevision, launchBrowser, removeDir, startRelay, tempDir,
 } from '../tests/browser/lib.mjs';
+import { timedRun } from './animator_run.mjs';
 
 const seconds = Number(process.argv[2] ?? 6);
 const AVATAR = 'kamen.vrm';
@@ -38,43 +38,23 @@ const runs = { vrm: [], plain: [] };
 try {
   const order = ['vrm', 'plain', 'vrm', 'plain'];
   for (const [run, kind] of order.entries()) {
-    const channel = `vrm-cost${run}`;
-    const query = kind === 'vrm' ? '' : '&vrm=0';
-    const page = await openAnimator(browser, relay, `avatar=/avatars/${AVATAR}&gui=0&channel=${channel}${query}`,
-      { viewport: { width: 1280, height: 720 }, timeout: 180000 });
-    const pub = await publisher(browser, relay, channel, page);
-    let stop = false;
-    const streaming = (async () => {
-      for (let i = 0; !stop; i += 1) {
+    const { frames, frameMs, updateMs, hook: k } = await timedRun(browser, relay, {
+      query: `avatar=/avatars/${AVATAR}&gui=0${kind === 'vrm' ? '' : '&vrm=0'}`,
+      channel: `vrm-cost${run}`, seconds,
+      pose: (i) => {
         const s = Math.sin(i / 6);
         const c = Math.cos(i / 9);
-        await pub.send({
+        return {
           head: { yaw: 0.4 * s, pitch: 0.2 * c, roll: 0, x: 0, y: 0, z: 0 },
           eyes: { blink_l: i % 50 < 4 ? 1 : 0, blink_r: i % 50 < 4 ? 1 : 0, gaze_l: [s, 0], gaze_r: [s, 0] },
           mouth: { open: 0.5 + 0.5 * s, wide: 0, smile_l: 0, smile_r: 0, visemes: { a: 0.5, i: 0, u: 0, e: 0, o: 0 } },
-        });
-        await sleep(40);
-      }
-    })();
-    await sleep(1500); // warm up: shaders compiled, frames flowing
-    const start = await page.evaluate(() => ({ frames: window.kamen.frames, t: performance.now() }));
-    const updates = [];
-    const end = Date.now() + seconds * 1000;
-    while (Date.now() < end) {
-      updates.push(await page.evaluate(() => window.kamen.update_ms));
-      await sleep(250);
-    }
-    const k = await page.evaluate(() => ({ frames: window.kamen.frames, t: performance.now(),
-      renderer: window.kamen.renderer, format: window.kamen.avatars[0]?.format }));
-    stop = true;
-    await streaming;
-    await pub.close();
-    await page.close();
-    const frames = k.frames - start.frames;
+        };
+      },
+    });
     const result = {
       bench: 'vrm_frame', rev: gitRevision(), avatar: AVATAR, drawn_as: kind === 'vrm' ? 'VRM (MToon, springs)' : 'glTF PBR (?vrm=0)',
-      frame_ms: Number(((k.t - start.t) / Math.max(1, frames)).toFixed(2)),
-      update_ms: Number((updates.reduce((a, b) => a + b, 0) / updates.length).toFixed(3)),
+      frame_ms: Number(frameMs.toFixed(2)),
+      update_ms: Number(updateMs.toFixed(3)),
       frames, renderer: k.renderer, format: k.format, seconds,
     };
     runs[kind].push(result);

@@ -1,7 +1,7 @@
 // Hostile avatar files for the hardening tests, built in code: a deep node chain, primitives
 // sharing a sparse accessor with no data of its own, images whose headers declare huge sizes.
 
-import { crc32 } from 'node:zlib';
+import { pngOf } from './lib.mjs';
 
 /** A GLB of `json` and the binary chunk `bin`. */
 export function glb(json, bin = Buffer.alloc(0)) {
@@ -83,20 +83,7 @@ export function sharedSparse(primitives, count) {
 
 /** A PNG declaring `size`×`size` RGBA pixels, with an empty compressed stream. */
 function pngBomb(size) {
-  const chunk = (type, data) => {
-    const len = Buffer.alloc(4);
-    len.writeUInt32BE(data.length);
-    const body = Buffer.concat([Buffer.from(type, 'latin1'), data]);
-    const crc = Buffer.alloc(4);
-    crc.writeUInt32BE(crc32(body) >>> 0);
-    return Buffer.concat([len, body, crc]);
-  };
-  const ihdr = Buffer.alloc(13);
-  ihdr.writeUInt32BE(size, 0);
-  ihdr.writeUInt32BE(size, 4);
-  ihdr.set([8, 6, 0, 0, 0], 8);
-  return Buffer.concat([Buffer.from('89504e470d0a1a0a', 'hex'), chunk('IHDR', ihdr),
-    chunk('IDAT', Buffer.from('789c030000000001', 'hex')), chunk('IEND', Buffer.alloc(0))]);
+  return pngOf(size, size, Buffer.from('789c030000000001', 'hex'));
 }
 
 export function imageBombs(count, size) {

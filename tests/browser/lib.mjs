@@ -314,8 +314,8 @@ export function gitRevision() {
   }
 }
 
-/** An RGBA image as PNG bytes. */
-export function png(width, height, rgba) {
+/** PNG bytes of a `width`×`height` 8-bit RGBA image whose compressed rows are `idat`. */
+export function pngOf(width, height, idat) {
   const chunk = (type, data) => {
     const body = Buffer.concat([Buffer.from(type, 'ascii'), data]);
     const out = Buffer.alloc(body.length + 8);
@@ -328,11 +328,16 @@ export function png(width, height, rgba) {
   header.writeUInt32BE(width, 0);
   header.writeUInt32BE(height, 4);
   header.set([8, 6, 0, 0, 0], 8); // 8 bits, RGBA
+  return Buffer.concat([Buffer.from([137, 80, 78, 71, 13, 10, 26, 10]), chunk('IHDR', header),
+    chunk('IDAT', idat), chunk('IEND', Buffer.alloc(0))]);
+}
+
+/** An RGBA image as PNG bytes. */
+export function png(width, height, rgba) {
   const rows = [];
   for (let y = 0; y < height; y += 1) {
     rows.push(Buffer.from([0]), Buffer.from(rgba.subarray(y * width * 4, (y + 1) * width * 4)));
   }
-  return Buffer.concat([Buffer.from([137, 80, 78, 71, 13, 10, 26, 10]), chunk('IHDR', header),
-    chunk('IDAT', deflateSync(Buffer.concat(rows))), chunk('IEND', Buffer.alloc(0))]);
+  return pngOf(width, height, deflateSync(Buffer.concat(rows)));
 }
 

@@ -2,30 +2,17 @@
 // skinned meshes, each with its own material and a small texture, on a Neck/Head/Jaw/eye
 // skeleton. Built in code with gltf-transform for the animator benchmark and tests.
 
-import { deflateSync, crc32 } from 'node:zlib';
-
 import { Document, NodeIO } from '@gltf-transform/core';
 
+import { png } from './lib.mjs';
+
 /** A PNG of `size`×`size` RGBA pixels from `pixel(x, y) → [r, g, b, a]`. */
-function png(size, pixel) {
-  const rows = Buffer.alloc(size * (size * 4 + 1));
+function pixels(size, pixel) {
+  const rgba = new Uint8Array(size * size * 4);
   for (let y = 0; y < size; y += 1) {
-    for (let x = 0; x < size; x += 1) rows.set(pixel(x, y), y * (size * 4 + 1) + 1 + x * 4);
+    for (let x = 0; x < size; x += 1) rgba.set(pixel(x, y), (y * size + x) * 4);
   }
-  const chunk = (type, data) => {
-    const len = Buffer.alloc(4);
-    len.writeUInt32BE(data.length);
-    const body = Buffer.concat([Buffer.from(type, 'latin1'), data]);
-    const crc = Buffer.alloc(4);
-    crc.writeUInt32BE(crc32(body) >>> 0);
-    return Buffer.concat([len, body, crc]);
-  };
-  const ihdr = Buffer.alloc(13);
-  ihdr.writeUInt32BE(size, 0);
-  ihdr.writeUInt32BE(size, 4);
-  ihdr.set([8, 6, 0, 0, 0], 8);
-  return Buffer.concat([Buffer.from('89504e470d0a1a0a', 'hex'), chunk('IHDR', ihdr),
-    chunk('IDAT', deflateSync(rows)), chunk('IEND', Buffer.alloc(0))]);
+  return png(size, size, rgba);
 }
 
 /** An ellipsoid (`segments` around, `rings` top to bottom) centred at `c` with radii `r`. */
@@ -114,7 +101,7 @@ export async function lowPolyAvatar() {
       joints[v * 4] = jointNames.indexOf(joint);
       weights[v * 4] = 1;
     }
-    const texture = doc.createTexture(`${name}.png`).setMimeType('image/png').setImage(png(64, (x, y) => {
+    const texture = doc.createTexture(`${name}.png`).setMimeType('image/png').setImage(pixels(64, (x, y) => {
       const stripe = ((x >> 3) + (y >> 3) + i) % 2 ? 1 : 0.85;
       return [colour[0] * stripe, colour[1] * stripe, colour[2] * stripe, 255].map(Math.round);
     }));
