@@ -1,11 +1,13 @@
 // kamen-animator against a plain three.js page (three 0.171 + GLTFLoader, bench/three/), the
 // same avatar in the same headless Chromium, 1280×720, DPR 1, MSAA off, both moving the head and
-// jaw every frame, the three.js camera moved until the avatar covers as much of the screen as in
-// kamen. Per avatar: frames/s of each (median of alternating rounds), their ratio, both
-// coverages, and the CPU the renderer and GPU processes spent per frame (SwiftShader shades in
-// the GPU process). The page not being measured is frozen (headless Chromium keeps every tab
-// visible and drawing: unfrozen, the two pages would share the machine during each other's
-// measurement). Then the time from navigation to the first drawn frame of kamen.glb in each page
+// jaw every frame from the same face frames arriving through kamen-relay (the three.js page
+// subscribes as the thesis's animator did), the three.js camera moved until the avatar covers as
+// much of the screen as in kamen. Per avatar: frames/s of each (median of alternating rounds),
+// their ratio, both coverages, and the CPU the renderer and GPU processes spent per frame
+// (SwiftShader shades in the GPU process). Only the page being measured is open: each round
+// opens it afresh and closes it (headless Chromium keeps every tab visible and drawing, and even
+// frozen through CDP, a three.js page left open cut kamen's frame rate on SwiftShader to a
+// third). Then the time from navigation to the first drawn frame of kamen.glb in each page
 // (fresh pages, alternated), and kamen with 1, 2, 4 and 8 avatars (kamen.glb and the VALID
 // avatars): frame time and coverage against one avatar's. Prints JSON lines; exits 1 when kamen
 // is slower than three.js on any avatar, starts later, or 8 avatars take more than twice one
@@ -120,12 +122,6 @@ async function coverage(page, capture) {
 const KAMEN_CAPTURE = '() => window.kamenCapture()';
 const THREE_CAPTURE = '() => window.bench.capture()';
 
-/** Freezes a page (no tasks, timers or frames) or lets it run again, through CDP. */
-async function setFrozen(page, frozen) {
-  page.cdp ??= await page.context().newCDPSession(page);
-  await page.cdp.send('Page.setWebLifecycleState', { state: frozen ? 'frozen' : 'active' });
-}
-
 /** Frames/s over SECONDS and the CPU each browser process type spent per frame. */
 async function measure(page, frames, profile) {
   const cpu0 = cpuByType(profile);
@@ -178,15 +174,17 @@ async function openKamen(browser, relay, avatars, channel) {
   return { page, error };
 }
 
-async function openThree(browser, server, avatar) {
+/** The three.js page; with `socket`, its pose comes from the face frames on that URL. */
+async function openThree(browser, server, avatar, socket) {
   const page = await browser.newPage({ viewport: VIEWPORT });
-  await page.goto(`${server.url}/page/index.html?avatar=/avatars/${avatar}`);
+  const ws = socket ? `&ws=${encodeURIComponent(socket)}` : '';
+  await page.goto(`${server.url}/page/index.html?avatar=/avatars/${avatar}${ws}`);
   await page.waitForFunction(() => window.bench && (window.bench.error || window.bench.frames > 5), null, { timeout: 180000 });
   const error = await page.evaluate(() => window.bench.error);
   return { page, error };
 }
 
-/** Moves the three.js camera until its coverage is within 2 % of `target`. */
+/** Moves the three.js camera until its coverage is within 2 % of `target`; returns both. */
 async function matchCoverage(page, target) {
   let lo = 0.05;
   let hi = 20;
@@ -199,7 +197,7 @@ async function matchCoverage(page, target) {
     if (Math.abs(c - target) / target < 0.02) break;
     if (c > target) lo = d; else hi = d;
   }
-  return best.c;
+  return { distance: best.d, covered: best.c };
 }
 
 /** Navigation to the first drawn frame of kamen.glb, kamen vs three.js, fresh pages alternated. */
@@ -267,46 +265,64 @@ async function manyAvatars(browser, relay) {
 const median = (xs) => [...xs].sort((a, b) => a - b)[Math.floor(xs.length / 2)];
 const emit = (o) => console.log(JSON.stringify({ rev: gitRevision(), ...o }));
 
-const relay = await startRelay({ configsDir: tempDir('kamen-vs-three-configs-'), args: ['--avatars', extra] });
 const server = await referenceServer();
+// The three.js page, on the reference server's origin, subscribes to the relay too.
+const relay = await startRelay({
+  configsDir: tempDir('kamen-vs-three-configs-'), args: ['--avatars', extra, '--allow-origin', server.url],
+});
 const { browser, close, profile } = await launchBrowser();
 let failed = false;
 try {
   const sections = opts.sections.split(',');
   for (const [index, avatar] of (sections.includes('avatars') ? AVATARS : []).entries()) {
     const channel = `vs${index}`;
-    const kamen = await openKamen(browser, relay, [avatar], channel);
-    if (kamen.error) {
-      emit({ bench: 'animator_vs_three', avatar, skipped: kamen.error });
-      await kamen.page.close();
+    // kamen frames the avatar; the three.js camera is moved once to the same coverage, then
+    // every round opens the page it measures (driven, in kamen's case) and closes it after.
+    const openDrivenKamen = async () => {
+      const kamen = await openKamen(browser, relay, [avatar], channel);
+      if (kamen.error) return { ...kamen, close: () => kamen.page.close() };
+      const stopDriving = await drive(browser, relay, channel, kamen.page);
+      await sleep(1500);
+      return { ...kamen, close: async () => { await stopDriving(); await kamen.page.close(); } };
+    };
+    const first = await openDrivenKamen();
+    if (first.error) {
+      emit({ bench: 'animator_vs_three', avatar, skipped: first.error });
+      await first.close();
       continue;
     }
-    const stopDriving = await drive(browser, relay, channel, kamen.page);
-    await sleep(1500);
-    const kamenCoverage = await coverage(kamen.page, KAMEN_CAPTURE);
-    const three = await openThree(browser, server, avatar);
-    if (three.error) throw new Error(`three.js could not load ${avatar}: ${three.error}`);
-    const threeCoverage = await matchCoverage(three.page, kamenCoverage);
+    const kamenCoverage = await coverage(first.page, KAMEN_CAPTURE);
+    await first.close();
+    const reference = await openThree(browser, server, avatar);
+    if (reference.error) throw new Error(`three.js could not load ${avatar}: ${reference.error}`);
+    const { distance, covered: threeCoverage } = await matchCoverage(reference.page, kamenCoverage);
+    await reference.page.close();
     const runs = { kamen: [], three: [] };
+    let stats;
     for (let round = 0; round < ROUNDS; round += 1) {
       const order = round % 2 ? ['three', 'kamen'] : ['kamen', 'three'];
       for (const who of order) {
-        const page = who === 'kamen' ? kamen.page : three.page;
-        await setFrozen(who === 'kamen' ? three.page : kamen.page, true);
-        await setFrozen(page, false);
-        await page.bringToFront();
-        await sleep(500);
+        let opened;
+        if (who === 'kamen') {
+          opened = await openDrivenKamen();
+          if (opened.error) throw new Error(`kamen could not load ${avatar}: ${opened.error}`);
+        } else {
+          // Driven by the same frames through the same relay, as kamen is.
+          opened = await openThree(browser, server, avatar, `${relay.url.replace('http', 'ws')}/ws/sub/${channel}`);
+          await opened.page.evaluate((d) => window.bench.setDistance(d), distance);
+          const stopDriving = await drive(browser, relay, channel, opened.page);
+          opened.close = async () => { await stopDriving(); await opened.page.close(); };
+          await sleep(1500);
+        }
         const frames = who === 'kamen' ? () => window.kamen.frames : () => window.bench.frames;
-        runs[who].push(await measure(page, frames, profile));
+        runs[who].push(await measure(opened.page, frames, profile));
+        if (who === 'three' && !(await opened.page.evaluate(() => window.bench.received))) {
+          throw new Error('the three.js page received no face frames from the relay');
+        }
+        if (who === 'kamen') stats = await opened.page.evaluate(() => ({ ...window.kamen.stage_ms }));
+        await opened.close();
       }
     }
-    await setFrozen(kamen.page, false);
-    await stopDriving();
-    const stats = await kamen.page.evaluate(() => ({
-      ...window.kamen.stage_ms,
-    }));
-    await kamen.page.close();
-    await three.page.close();
     const kamenFps = median(runs.kamen.map((r) => r.fps));
     const threeFps = median(runs.three.map((r) => r.fps));
     const ratio = kamenFps / threeFps;

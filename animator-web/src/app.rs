@@ -387,7 +387,7 @@ impl App {
             height: (c.h * ratio).round().max(1.0) as u32,
         };
         let up = self.orbit.up();
-        Camera::new_perspective(
+        let mut camera = Camera::new_perspective(
             viewport,
             vec3(eye.x, eye.y, eye.z),
             vec3(target.x, target.y, target.z),
@@ -395,7 +395,10 @@ impl App {
             degrees(shot.fov_deg),
             0.01,
             100.0,
-        )
+        );
+        // The one the materials' shaders are built for.
+        camera.tone_mapping = crate::surface::TONE_MAPPING;
+        camera
     }
 
     /// `shot`'s eye and target after the orbit's turn and zoom.

@@ -1,7 +1,8 @@
 //! An avatar's glTF materials as three-d materials: three-d's PBR material, or its colour
 //! material for `KHR_materials_unlit` (what VRM exporters write for MToon), each with glTF's
 //! alpha modes (`MASK` discards below the cutoff) and the base colour texture's
-//! `KHR_texture_transform`.
+//! `KHR_texture_transform`, their shaders specialised to the page's one lighting model and
+//! tone mapping (see [`specialized`]).
 
 use kamen_avatar::model::{AlphaMode, Image, Material as AvatarMaterial};
 use three_d::*;
@@ -58,6 +59,7 @@ impl Surface {
                 PhysicalMaterial::new_opaque(context, &cpu)
             };
             pbr.render_states.cull = cull;
+            pbr.lighting_model = LIGHTING_MODEL;
             if let Some(t) = &mut pbr.albedo_texture {
                 t.transformation = transformation;
             }
@@ -81,8 +83,14 @@ impl Surface {
             metallic: 0.0,
             ..Default::default()
         };
+        let mut pbr = PhysicalMaterial::new_opaque(context, &cpu);
+        pbr.lighting_model = LIGHTING_MODEL;
         Surface {
-            material: Box::new(PhysicalMaterial::new_opaque(context, &cpu)),
+            material: Box::new(Cutout {
+                inner: pbr,
+                cutoff: None,
+                id: PHYSICAL_ID,
+            }),
             transparent: false,
         }
     }
@@ -138,6 +146,88 @@ fn srgb_u8(linear: f32) -> u8 {
     (s * 255.0).round() as u8
 }
 
+/// The lighting model of every PBR material: three-d's default, Cook-Torrance with GGX, which
+/// three-d's shaders number 5 (`lighting_model_to_id`).
+const LIGHTING_MODEL: LightingModel = LightingModel::Cook(
+    NormalDistributionFunction::TrowbridgeReitzGGX,
+    GeometryFunction::SmithSchlickGGX,
+);
+const LIGHTING_MODEL_ID: u32 = 5;
+
+/// The tone mapping of every camera of the page (three-d's default), built into the shaders.
+pub const TONE_MAPPING: ToneMapping = ToneMapping::Aces;
+
+/// three-d 0.19's material shaders choose the lighting model, the tone mapping and the colour
+/// mapping with `if`s on uniforms. A GPU skips the branches not taken; SwiftShader, the software
+/// GL of headless and GPU-less browsers, runs every branch for every pixel under a mask — all
+/// five specular models and three tone curves. The page uses one of each, so they become
+/// constants here, which the shader compiler folds away; "none" (what three-d asks for when
+/// drawing into an intermediate target) stays a test of the uniform. On the low-poly bench
+/// avatar alone in SwiftShader: 28 → 49 frames/s. The text matched is three-d 0.19.0's (pinned
+/// in Cargo.toml); if it changes, the shader is left as it is and the page says so once.
+fn specialized(source: String) -> String {
+    let lighting = format!("const uint lightingModel = {LIGHTING_MODEL_ID}u;");
+    let tone = format!(
+        "uniform uint toneMappingType;\nconst uint toneMappingBuiltIn = {}u;",
+        TONE_MAPPING as u32
+    );
+    let switches: [(&str, &str); 9] = [
+        ("uniform uint lightingModel;", &lighting),
+        ("uniform uint toneMappingType;", &tone),
+        (
+            "if (toneMappingType == 1u) {",
+            "if (toneMappingType == 0u) return color;\n            if (toneMappingBuiltIn == 1u) {",
+        ),
+        ("if(toneMappingType == 2u)", "if(toneMappingBuiltIn == 2u)"),
+        ("if(toneMappingType == 3u)", "if(toneMappingBuiltIn == 3u)"),
+        (
+            "if (ColorMappingType == 1u) {",
+            "if (ColorMappingType == 0u) return color;\n            {",
+        ),
+        // Schlick's (1 − cos θ)⁵ as multiplications (in both Fresnel functions): software GL
+        // evaluates pow() as exp2(5 · log2(x)), two long approximations per pixel and light.
+        (
+            "vec3 fresnel_schlick(",
+            "float pow5(float x) { float x2 = x * x; return x2 * x2 * x; }\nvec3 fresnel_schlick(",
+        ),
+        (
+            "pow(saturate(1.0 - cosTheta), 5.0)",
+            "pow5(saturate(1.0 - cosTheta))",
+        ),
+        // kamen's vertex shader writes no vertex colours (always white): one varying less to
+        // interpolate per pixel.
+        ("in vec4 col;", "const vec4 col = vec4(1.0);"),
+    ];
+    let mut out = source;
+    for (from, to) in switches {
+        out = if from.starts_with("pow(") {
+            out.replace(from, to)
+        } else {
+            out.replacen(from, to, 1)
+        };
+    }
+    let unspecialized = [
+        "uniform uint lightingModel",
+        "toneMappingType == 1u",
+        "ColorMappingType == 1u",
+    ];
+    if unspecialized.iter().any(|s| out.contains(s)) {
+        warn_unspecialized();
+    }
+    out
+}
+
+fn warn_unspecialized() {
+    static WARNED: std::sync::Once = std::sync::Once::new();
+    WARNED.call_once(|| {
+        web_sys::console::warn_1(
+            &"kamen: three-d's material shaders changed: their lighting and tone-mapping \
+              switches are not specialised (slower on software GL)"
+                .into(),
+        );
+    });
+}
+
 // Shader ids of the wrapped materials, in the range three-d leaves to applications (below
 // 0x5000); the low bits keep the inner material's variant (which textures it samples) and
 // whether it cuts out.
@@ -159,7 +249,7 @@ const COLOR_MAPPING_LINE: &str = "outColor.rgb = color_mapping(outColor.rgb);";
 
 impl<M: Material> Material for Cutout<M> {
     fn fragment_shader_source(&self, lights: &[&dyn Light]) -> String {
-        let source = self.inner.fragment_shader_source(lights);
+        let source = specialized(self.inner.fragment_shader_source(lights));
         if self.cutoff.is_none() {
             return source;
         }

@@ -1,5 +1,7 @@
 // Loads ?avatar= with GLTFLoader, frames its head, and every frame turns the head and opens the
-// jaw (bone or morph) as kamen-animator does from the bench's face frames. `window.bench`
+// jaw (bone or morph) as kamen-animator does from the bench's face frames: from the kamen face
+// frames arriving on the socket ?ws= (a relay subscription, as the thesis's animator took its
+// tracker's values), else from the clock. `window.bench`
 // reports the frame count, the time of the first drawn frame of the avatar, and lets the bench
 // set the camera distance (to match kamen's screen coverage).
 import * as THREE from 'three';
@@ -7,7 +9,7 @@ import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { MeshoptDecoder } from '/meshopt/meshopt_decoder.mjs';
 
 const params = new URLSearchParams(location.search);
-const bench = { frames: 0, firstFrameMs: null, ready: false, error: null, distance: 1 };
+const bench = { frames: 0, firstFrameMs: null, ready: false, error: null, distance: 1, received: 0 };
 window.bench = bench;
 // capture(): the next drawn frame's pixels, read right after drawing (as kamenCapture does).
 const captures = [];
@@ -28,6 +30,21 @@ const back = new THREE.DirectionalLight(0xdce6ff, 0.8);
 back.position.set(-0.4, 0.3, -1.0);
 scene.add(back);
 const camera = new THREE.PerspectiveCamera(35, innerWidth / innerHeight, 0.01, 100);
+
+const pose = { yaw: 0, pitch: 0, open: 0 };
+const clockPose = (now) => {
+  const s = Math.sin(now / 240);
+  Object.assign(pose, { yaw: 0.3 * s, pitch: 0.1 * s, open: 0.5 + 0.5 * s });
+};
+const socketUrl = params.get('ws');
+if (socketUrl) {
+  new WebSocket(socketUrl).onmessage = (event) => {
+    const frame = JSON.parse(event.data);
+    if (frame.head) Object.assign(pose, { yaw: frame.head.yaw, pitch: frame.head.pitch });
+    if (frame.head || frame.mouth) bench.received += 1;
+    if (frame.mouth) pose.open = frame.mouth.open;
+  };
+}
 
 /** kamen-avatar's bone name normalization (crates/avatar/src/mapping.rs). */
 function normalize(name) {
@@ -72,17 +89,17 @@ try {
   const turn = new THREE.Quaternion();
   const axis = { y: new THREE.Vector3(0, 1, 0), x: new THREE.Vector3(1, 0, 0) };
   const frame = (now) => {
-    const s = Math.sin(now / 240);
+    if (!socketUrl) clockPose(now);
     for (const [name, share] of [['neck', 0.35], ['head', bones.neck ? 0.65 : 1]]) {
       const bone = bones[name];
       if (!bone) continue;
-      turn.setFromAxisAngle(axis.y, 0.3 * s * share).multiply(new THREE.Quaternion().setFromAxisAngle(axis.x, 0.1 * s * share));
+      turn.setFromAxisAngle(axis.y, pose.yaw * share).multiply(new THREE.Quaternion().setFromAxisAngle(axis.x, pose.pitch * share));
       bone.quaternion.copy(rest[name]).multiply(turn);
     }
     if (bones.jaw && mouth.length === 0) {
-      bones.jaw.quaternion.copy(rest.jaw).multiply(new THREE.Quaternion().setFromAxisAngle(axis.x, 0.3 * (0.5 + 0.5 * s)));
+      bones.jaw.quaternion.copy(rest.jaw).multiply(new THREE.Quaternion().setFromAxisAngle(axis.x, 0.3 * pose.open));
     }
-    for (const [mesh, index] of mouth) mesh.morphTargetInfluences[index] = 0.5 + 0.5 * s;
+    for (const [mesh, index] of mouth) mesh.morphTargetInfluences[index] = pose.open;
     renderer.render(scene, camera);
     if (captures.length) {
       const gl = renderer.getContext();

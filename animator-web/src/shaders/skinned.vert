@@ -1,7 +1,8 @@
 // kamen's avatar vertex shader: linear blend skinning with joint matrices read from a float
 // texture (4 texels per joint, jointsPerRow joints per row), over CPU-morphed positions and
 // normals.
-// Outputs what three-d's materials read (pos, nor, uvs, col).
+// Outputs what three-d's materials read (pos, nor, uvs, col; col is white, and surface.rs
+// builds it into their shaders as a constant).
 uniform mat4 viewProjection;
 
 in vec3 position;
