@@ -1,11 +1,9 @@
 //! A tiny skinned, morphed glTF built in code, so expected matrices can be worked out by hand.
 
-use base64::Engine as _;
-use serde_json::json;
+mod gltf_buffer;
 
-fn bytes_f32(values: &[f32]) -> Vec<u8> {
-    values.iter().flat_map(|v| v.to_le_bytes()).collect()
-}
+use gltf_buffer::{GltfBuffer, f32_bytes};
+use serde_json::json;
 
 /// Nodes: 0 `Armature` (translation (0, 1, 0), 90° about Y) → 1 `Neck` (translation
 /// (0, 0.5, 0)) → 2 `Head` (translation (0, 0.2, 0), 90° about X); 3 `Body` (the mesh, skin
@@ -26,29 +24,18 @@ pub fn tiny_gltf() -> Vec<u8> {
     let sparse_index: [u16; 2] = [1, 0];
     let sparse_value = [0.0, -0.1, 0.0];
 
-    let mut buffer = Vec::new();
-    let mut views = Vec::new();
-    let mut push = |data: Vec<u8>| {
-        while buffer.len() % 4 != 0 {
-            buffer.push(0);
-        }
-        views.push(json!({"buffer": 0, "byteOffset": buffer.len(), "byteLength": data.len()}));
-        buffer.extend(data);
-        views.len() - 1
-    };
-    let v_pos = push(bytes_f32(&positions));
+    let mut buffer = GltfBuffer::default();
+    let mut push = |data: Vec<u8>| buffer.push(data);
+    let v_pos = push(f32_bytes(&positions));
     let v_joints = push(joints.to_vec());
-    let v_weights = push(bytes_f32(&weights));
+    let v_weights = push(f32_bytes(&weights));
     let v_indices = push(indices.iter().flat_map(|i| i.to_le_bytes()).collect());
     let mut ibm = neck_ibm.to_cols_array().to_vec();
     ibm.extend(head_ibm.to_cols_array());
-    let v_ibm = push(bytes_f32(&ibm));
+    let v_ibm = push(f32_bytes(&ibm));
     let v_sparse_index = push(sparse_index.iter().flat_map(|i| i.to_le_bytes()).collect());
-    let v_sparse_value = push(bytes_f32(&sparse_value));
-    let uri = format!(
-        "data:application/octet-stream;base64,{}",
-        base64::engine::general_purpose::STANDARD.encode(&buffer)
-    );
+    let v_sparse_value = push(f32_bytes(&sparse_value));
+    let (buffers, views) = buffer.into_json();
     let s = std::f32::consts::FRAC_1_SQRT_2;
     let doc = json!({
         "asset": {"version": "2.0"},
@@ -70,7 +57,7 @@ pub fn tiny_gltf() -> Vec<u8> {
                 "targets": [{"POSITION": 5}]
             }]
         }],
-        "buffers": [{"byteLength": buffer.len(), "uri": uri}],
+        "buffers": buffers,
         "bufferViews": views,
         "accessors": [
             {"bufferView": v_pos, "componentType": 5126, "count": 3, "type": "VEC3",

@@ -2,12 +2,12 @@
 //! of two primitives (an MToon and a plain material, both textured) with eleven morph
 //! targets, and the expressions, lookAt and constraints given.
 
-use base64::Engine as _;
-use serde_json::{Value, json};
+#[path = "gltf_buffer.rs"]
+mod gltf_buffer;
 
-fn f32_bytes(values: &[f32]) -> Vec<u8> {
-    values.iter().flat_map(|v| v.to_le_bytes()).collect()
-}
+use base64::Engine as _;
+use gltf_buffer::{GltfBuffer, f32_bytes};
+use serde_json::{Value, json};
 
 /// A 2×2 PNG as a data URI.
 fn png_uri(rgba: [u8; 4]) -> String {
@@ -43,16 +43,8 @@ pub struct VrmParts {
 /// (spine, legs, arms). Materials: 0 `Skin` (MToon with every
 /// colour set, base texture with a KHR_texture_transform), 1 `Eyes` (plain, textured).
 pub fn vrm1(parts: &VrmParts) -> Value {
-    let mut buffer = Vec::new();
-    let mut views = Vec::new();
-    let mut push = |data: Vec<u8>| {
-        while buffer.len() % 4 != 0 {
-            buffer.push(0);
-        }
-        views.push(json!({"buffer": 0, "byteOffset": buffer.len(), "byteLength": data.len()}));
-        buffer.extend(data);
-        views.len() - 1
-    };
+    let mut buffer = GltfBuffer::default();
+    let mut push = |data: Vec<u8>| buffer.push(data);
     let mut accessors = Vec::new();
     let mut primitive = |offset: f32, material: usize| {
         let positions = [offset, 0.0, 0.0, offset + 0.1, 0.0, 0.0, offset, 0.1, 0.0];
@@ -82,10 +74,7 @@ pub fn vrm1(parts: &VrmParts) -> Value {
                "material": material, "targets": targets})
     };
     let primitives = vec![primitive(0.0, 0), primitive(0.3, 1)];
-    let uri = format!(
-        "data:application/octet-stream;base64,{}",
-        base64::engine::general_purpose::STANDARD.encode(&buffer)
-    );
+    let (buffers, views) = buffer.into_json();
     let quat = |axis: glam::Vec3, degrees: f32| {
         glam::Quat::from_axis_angle(axis, degrees.to_radians()).to_array()
     };
@@ -173,7 +162,7 @@ pub fn vrm1(parts: &VrmParts) -> Value {
         ],
         "textures": [{"source": 0}, {"source": 1}],
         "images": [{"uri": png_uri([200, 180, 160, 255])}, {"uri": png_uri([255, 255, 255, 255])}],
-        "buffers": [{"byteLength": buffer.len(), "uri": uri}],
+        "buffers": buffers,
         "bufferViews": views,
         "accessors": accessors,
         "extensions": {"VRMC_vrm": {
