@@ -244,6 +244,7 @@ async function manyAvatars(browser, relay) {
     const covered = await coverage(kamen.page, KAMEN_CAPTURE);
     const runs = [];
     for (let round = 0; round < ROUNDS; round += 1) runs.push(await measure(kamen.page, () => window.kamen.frames, profile));
+    const stageMs = await kamen.page.evaluate(() => ({ ...window.kamen.stage_ms }));
     await stopDriving();
     await kamen.page.close();
     const frameMs = 1000 / median(runs.map((r) => r.fps));
@@ -257,6 +258,7 @@ async function manyAvatars(browser, relay) {
       bench: 'animator_avatars', avatars: n, frame_ms: +frameMs.toFixed(1), coverage: +covered.toFixed(4),
       frame_time_vs_one: +timeRatio.toFixed(2), coverage_vs_one: +coverageRatio.toFixed(2),
       frame_time_per_coverage_vs_one: +perPixel.toFixed(2), floor_for_8: 2.0,
+      cpu_ms_per_frame: runs[runs.length - 1].cpuMsPerFrame, kamen_stage_ms: stageMs,
     });
   }
   return failed;
