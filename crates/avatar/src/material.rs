@@ -140,17 +140,27 @@ impl<'a> MaterialReader<'a> {
             .nth(index)
             .ok_or_else(|| LoadError::Invalid(format!("image {index} does not exist")))?;
         let what = format!("image {index}");
+        // Not gltf's `Image::source`: it unwraps a view's `mimeType` and an image's `uri`, which
+        // a damaged file may lack (the format is guessed from the bytes anyway).
+        let entry = &self.json["images"][image.index()];
         let resolved;
-        let bytes: &[u8] = match image.source() {
-            gltf::image::Source::View { view, .. } => self
-                .buffers
+        let bytes: &[u8] = if let Some(view) = entry["bufferView"].as_u64() {
+            let view = self
+                .gltf
+                .views()
+                .nth(view as usize)
+                .ok_or_else(|| LoadError::Invalid(format!("{what}: no buffer view {view}")))?;
+            self.buffers
                 .get(view.buffer().index())
                 .and_then(|b| b.get(view.offset()..view.offset().checked_add(view.length())?))
-                .ok_or_else(|| LoadError::Invalid(format!("{what}: view outside its buffer")))?,
-            gltf::image::Source::Uri { uri, .. } => {
-                resolved = resolve_uri(uri, self.resources, &what)?;
-                &resolved
-            }
+                .ok_or_else(|| LoadError::Invalid(format!("{what}: view outside its buffer")))?
+        } else if let Some(uri) = entry["uri"].as_str() {
+            resolved = resolve_uri(uri, self.resources, &what)?;
+            &resolved
+        } else {
+            return Err(LoadError::Invalid(format!(
+                "{what} has neither a buffer view nor a uri"
+            )));
         };
         let fail = |e: String| LoadError::Image(format!("{what}: {e}"));
         // The header says how big the pixels are: charged (with the GPU's copy) before any
