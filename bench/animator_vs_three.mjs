@@ -171,6 +171,9 @@ async function openKamen(browser, relay, avatars, channel) {
   await waitHook(page, () => window.kamen && window.kamen.ready && window.kamen.frames > 5, null, 180000);
   const k = await page.evaluate(() => window.kamen);
   const error = k.avatars.find((a) => a.error)?.error;
+  // The loader workers build the levels of detail after the avatars arrive: measured once they
+  // have, so that neither a worker's work nor the full triangles are in the figures.
+  if (!error) await waitHook(page, (n) => window.kamen.levels >= n, avatars.length, 180000);
   return { page, error };
 }
 
@@ -244,7 +247,9 @@ async function manyAvatars(browser, relay) {
     const covered = await coverage(kamen.page, KAMEN_CAPTURE);
     const runs = [];
     for (let round = 0; round < ROUNDS; round += 1) runs.push(await measure(kamen.page, () => window.kamen.frames, profile));
-    const stageMs = await kamen.page.evaluate(() => ({ ...window.kamen.stage_ms }));
+    const { stageMs, triangles } = await kamen.page.evaluate(() => ({
+      stageMs: { ...window.kamen.stage_ms }, triangles: window.kamen.triangles,
+    }));
     await stopDriving();
     await kamen.page.close();
     const frameMs = 1000 / median(runs.map((r) => r.fps));
@@ -259,6 +264,7 @@ async function manyAvatars(browser, relay) {
       frame_time_vs_one: +timeRatio.toFixed(2), coverage_vs_one: +coverageRatio.toFixed(2),
       frame_time_per_coverage_vs_one: +perPixel.toFixed(2), floor_for_8: 2.0,
       cpu_ms_per_frame: runs[runs.length - 1].cpuMsPerFrame, kamen_stage_ms: stageMs,
+      triangles_drawn: triangles[0], triangles_full: triangles[1],
     });
   }
   return failed;

@@ -247,11 +247,12 @@ impl App {
         let panel_end = dom::now_ms();
         self.stats.stages.panel.add(panel_end - update_end);
 
-        self.render();
+        self.stats.triangles = self.render();
         let drawn = self.slots.iter().any(|s| s.avatar.is_some());
         if drawn && self.stats.first_frame_ms.is_none() && self.slots.iter().all(|s| !s.loading) {
             self.stats.first_frame_ms = Some(dom::now_ms());
         }
+        self.request_levels();
         hook::capture::deliver(&self.context, self.canvas.width(), self.canvas.height());
         let render_end = dom::now_ms();
         self.stats.stages.render.add(render_end - panel_end);
@@ -410,8 +411,9 @@ impl App {
         (eye, shot.target)
     }
 
-    /// Clears the canvas, draws each avatar in its cell, then the panel.
-    fn render(&self) {
+    /// Clears the canvas, draws each avatar in its cell, then the panel; returns the triangles
+    /// drawn.
+    fn render(&self) -> crate::stats::Triangles {
         let (w, h) = (self.canvas.width(), self.canvas.height());
         let ambient = AmbientLight::new(&self.context, 0.35, Srgba::WHITE);
         let front = DirectionalLight::new(
@@ -434,15 +436,17 @@ impl App {
         let screen = RenderTarget::screen(&self.context, w, h);
         screen.clear(ClearState::color_and_depth(0.0, 0.0, 0.0, 0.0, 1.0));
         let avatars = self.slots.iter().filter_map(|s| s.avatar.as_ref());
+        let mut triangles = crate::stats::Triangles::default();
         let _ = screen.write::<RendererError>(|| {
             for (a, shot) in avatars.zip(&self.shots) {
-                a.render(&self.camera(shot), &lights, &scene_lights);
+                triangles += a.render(&self.camera(shot), &lights, &scene_lights);
             }
             Ok(())
         });
         if let Some(gui) = &self.gui {
             let _ = screen.write(|| gui.render());
         }
+        triangles
     }
 
     /// The notice and the error lines on the page.

@@ -1,7 +1,7 @@
 //! GPU side of an avatar: a three-d `Geometry` that skins in its vertex shader (joint matrices
 //! in a float texture) over CPU-morphed vertices, drawn with the avatar's materials.
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::rc::Rc;
 
 use glam::{Mat4 as GMat4, Vec3 as GVec3};
@@ -12,6 +12,7 @@ use three_d::*;
 
 use crate::joints::JointTexture;
 use crate::mtoon::{MToonSurface, MToonTextures, Outlined, SceneLights};
+use crate::stats::Triangles;
 use crate::surface::Surface;
 
 fn v3(v: GVec3) -> Vec3 {
@@ -78,6 +79,11 @@ pub struct SkinnedGeometry {
     normals: VertexBuffer<Vec3>,
     uvs: VertexBuffer<Vec2>,
     indices: ElementBuffer<u32>,
+    /// Coarser triangles over the same vertices and their errors in the mesh's units (see
+    /// `kamen_avatar::lod`; none until the loader worker has sent them), and the one chosen
+    /// for this frame's draw.
+    levels: Vec<(ElementBuffer<u32>, f32)>,
+    level: Cell<Option<usize>>,
     skin: Option<SkinBuffers>,
     /// World matrix of unskinned primitives (skinned ones are placed by their joints), and the
     /// matrix for its normals.
@@ -126,6 +132,8 @@ impl SkinnedGeometry {
             normals: VertexBuffer::new_with_data(context, &normals),
             uvs: VertexBuffer::new_with_data(context, &uvs),
             indices: ElementBuffer::new_with_data(context, &prim.indices),
+            levels: Vec::new(),
+            level: Cell::new(None),
             skin,
             model: Mat4::identity(),
             normal_matrix: Mat3::identity(),
@@ -136,6 +144,31 @@ impl SkinnedGeometry {
         self.model = m4(world);
         let n = glam::Mat3::from_mat4(world).inverse().transpose();
         self.normal_matrix = Mat3::from(n.to_cols_array_2d());
+    }
+
+    fn set_levels(&mut self, levels: &[kamen_avatar::lod::Level]) {
+        self.levels = levels
+            .iter()
+            .map(|l| {
+                (
+                    ElementBuffer::new_with_data(&self.context, &l.indices),
+                    l.error,
+                )
+            })
+            .collect();
+    }
+
+    /// Draws the coarsest level whose error stays under a pixel at `pixels_per_unit`;
+    /// returns the triangles it will draw and its full count.
+    fn choose_level(&self, pixels_per_unit: f32) -> Triangles {
+        let errors: Vec<f32> = self.levels.iter().map(|(_, e)| *e).collect();
+        let level = kamen_avatar::lod::choose(&errors, pixels_per_unit);
+        self.level.set(level);
+        let count = |b: &ElementBuffer<u32>| b.count() as usize / 3;
+        Triangles {
+            drawn: level.map_or(count(&self.indices), |i| count(&self.levels[i].0)),
+            full: count(&self.indices),
+        }
     }
 
     /// Uploads the morphed vertices in `range` (only those changed since the last upload).
@@ -172,7 +205,11 @@ impl Geometry for SkinnedGeometry {
                 program.use_uniform("normalMatrix", self.normal_matrix);
             }
         }
-        program.draw_elements(render_states, viewer.viewport(), &self.indices);
+        let indices = match self.level.get().and_then(|i| self.levels.get(i)) {
+            Some((level, _)) => level,
+            None => &self.indices,
+        };
+        program.draw_elements(render_states, viewer.viewport(), indices);
     }
 
     fn vertex_shader_source(&self) -> String {
@@ -280,6 +317,8 @@ pub struct GpuAvatar {
     /// Nodes and morph targets the mapping drives (what the test hook reports).
     pub driven_nodes: Vec<usize>,
     pub driven_targets: Vec<(usize, usize)>,
+    /// Whether the loader worker's levels of detail have arrived.
+    pub has_levels: bool,
 }
 
 impl GpuAvatar {
@@ -408,6 +447,7 @@ impl GpuAvatar {
             last_update_us: None,
             driven_nodes,
             driven_targets,
+            has_levels: false,
         })
     }
 
@@ -461,12 +501,17 @@ impl GpuAvatar {
         }
     }
 
-    pub fn render(&self, camera: &Camera, lights: &[&dyn Light], scene: &SceneLights) {
+    /// Draws the avatar through `camera`; returns the triangles drawn (each draw once).
+    pub fn render(&self, camera: &Camera, lights: &[&dyn Light], scene: &SceneLights) -> Triangles {
         // In the order sorted at creation, but the opaque draws nearest first, as three.js
         // orders them: a software rasterizer (SwiftShader) skips the hidden fragments of later
         // draws by their depth, so a face drawn before the head behind it saves shading.
         // MToon outlines right after their surfaces.
+        let pixels_per_unit = self.pixels_per_unit(camera);
+        let mut triangles = Triangles::default();
         for draw in self.draw_order(camera).into_iter().map(|i| &self.draws[i]) {
+            let (center, scale) = self.placed(draw);
+            triangles += draw.geometry.choose_level(pixels_per_unit(center) * scale);
             match self.mtoon_of(draw.material) {
                 Some(surface) => {
                     for pass in surface.surface_passes(&self.mtoon_textures, scene) {
@@ -491,6 +536,7 @@ impl GpuAvatar {
                 }
             }
         }
+        triangles
     }
 
     /// Indices into `draws`: the opaque ones by distance from `camera` (a stable sort, so
@@ -500,19 +546,53 @@ impl GpuAvatar {
         let opaque = self.draws.iter().take_while(|d| d.opaque).count();
         let depth: Vec<f32> = self.draws[..opaque]
             .iter()
-            .map(|d| {
-                // Skinned vertices are placed by their joints; their bind pose is the model's.
-                let world = match d.geometry.skin {
-                    Some(_) => self.placement,
-                    None => self.world[d.node],
-                };
-                -view.transform_point3(world.transform_point3(d.center)).z
-            })
+            .map(|d| -view.transform_point3(self.placed(d).0).z)
             .collect();
         let mut order: Vec<usize> = (0..opaque).collect();
         order.sort_by(|&a, &b| depth[a].total_cmp(&depth[b]));
         order.extend(opaque..self.draws.len());
         order
+    }
+
+    /// Where a draw's centre is in the world, and how much its mesh is scaled there. Skinned
+    /// vertices are placed by their joints; their bind pose is the model's, and their scale
+    /// that of a joint's matrix (exporters often scale the armature, e.g. centimetres).
+    fn placed(&self, d: &Draw) -> (GVec3, f32) {
+        let skin = self.avatar.nodes[d.node]
+            .skin
+            .map(|s| &self.avatar.skins[s]);
+        let (world, scaling) = match (&d.geometry.skin, skin) {
+            (Some(_), Some(skin)) => {
+                let joint = skin
+                    .joints
+                    .first()
+                    .zip(skin.inverse_bind_matrices.first())
+                    .map_or(self.placement, |(&j, ibm)| self.world[j] * *ibm);
+                (self.placement, joint)
+            }
+            _ => (self.world[d.node], self.world[d.node]),
+        };
+        let scale = scaling.to_scale_rotation_translation().0.max_element();
+        (world.transform_point3(d.center), scale)
+    }
+
+    /// Screen pixels per world unit at a point, through `camera`.
+    fn pixels_per_unit(&self, camera: &Camera) -> impl Fn(GVec3) -> f32 {
+        let p = camera.position();
+        let eye = GVec3::new(p.x, p.y, p.z);
+        // The projection's y scale is 1 / tan(fov / 2): half the viewport's height per unit
+        // at distance 1.
+        let half_height = camera.viewport().height as f32 * camera.projection().y.y / 2.0;
+        move |at| half_height / eye.distance(at).max(1e-6)
+    }
+
+    /// Attaches the levels of detail the loader worker built.
+    pub fn set_levels(&mut self, levels: &kamen_avatar::lod::AvatarLevels) {
+        for d in &mut self.draws {
+            d.geometry
+                .set_levels(levels.of_primitive(d.mesh, d.primitive));
+        }
+        self.has_levels = true;
     }
 
     fn mtoon_of(&self, material: usize) -> Option<&MToonSurface> {

@@ -110,6 +110,20 @@ fn state(app: &App) -> JsValue {
     );
     let ready = app.slots.iter().all(|slot| !slot.loading);
     set(&hook, "ready", ready.into());
+    let with_levels = app
+        .slots
+        .iter()
+        .filter_map(|slot| slot.avatar.as_ref())
+        .filter(|a| a.has_levels)
+        .count();
+    set(&hook, "levels", (with_levels as f64).into());
+    // Triangles drawn in the last frame and at full detail: the levels of detail at work.
+    let t = s.triangles;
+    set(
+        &hook,
+        "triangles",
+        js_sys::Array::of2(&(t.drawn as f64).into(), &(t.full as f64).into()).into(),
+    );
     set(
         &hook,
         "errors",

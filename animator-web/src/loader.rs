@@ -2,12 +2,15 @@
 //! (www/loader.js): fetching, parsing and checking a large or hostile file — a 100 000-node
 //! hierarchy, gigabytes of declared accessors, image bombs — never blocks the page, which keeps
 //! drawing and answering meanwhile. The worker sends the decoded avatar back as bytes
-//! ([`Avatar::to_bytes`]) and is then dropped, giving all its memory back.
+//! ([`Avatar::to_bytes`]), then, asked once the page has drawn its avatars, the levels of
+//! detail ([`AvatarLevels`]: built later so they never delay the first frame), and is then
+//! dropped, giving all its memory back.
 
 use std::cell::RefCell;
 use std::collections::HashMap;
 
 use js_sys::{Array, Object, Reflect, Uint8Array};
+use kamen_avatar::lod::AvatarLevels;
 use kamen_avatar::{Avatar, LoadOptions};
 use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::*;
@@ -18,6 +21,8 @@ use crate::dom::js_error;
 thread_local! {
     /// The last panic of the decoder, for the worker to report after the trap.
     static PANIC: RefCell<String> = const { RefCell::new(String::new()) };
+    /// The avatar the worker decoded, kept for [`avatar_levels`].
+    static DECODED: RefCell<Option<Avatar>> = const { RefCell::new(None) };
 }
 
 /// The external files (buffers, images) a `.gltf` names; run by the worker before it fetches
@@ -78,8 +83,20 @@ pub fn decode_avatar(
         Some(decoded) => Avatar::load_decoded(bytes, &resources, &decoded, &options),
         None => Avatar::load_with(bytes, &resources, &options),
     }
-    .map(|avatar| avatar.to_bytes())
+    .map(|avatar| {
+        let bytes = avatar.to_bytes();
+        DECODED.with(|d| *d.borrow_mut() = Some(avatar));
+        bytes
+    })
     .map_err(|e| JsError::new(&e.to_string()))
+}
+
+/// The levels of detail of the avatar [`decode_avatar`] decoded, as bytes; what the worker
+/// runs once it has sent the avatar.
+#[wasm_bindgen]
+pub fn avatar_levels() -> Option<Vec<u8>> {
+    let avatar = DECODED.with(|d| d.borrow_mut().take())?;
+    Some(AvatarLevels::of(&avatar).to_bytes())
 }
 
 /// What the decoder panicked with (empty if it did not).
@@ -127,8 +144,42 @@ fn spare_worker() -> Option<Worker> {
     Some(worker)
 }
 
+/// The worker, kept for the avatar's levels of detail: [`PendingLevels::levels`] asks for them
+/// (once the page has drawn its avatars) and ends the worker.
+pub struct PendingLevels {
+    worker: Worker,
+    answer: js_sys::Promise,
+    _handlers: Vec<Closure<dyn FnMut(JsValue)>>,
+}
+
+impl PendingLevels {
+    /// The levels, or none if the worker could not build them (the avatar is then drawn with
+    /// its full triangles at any size).
+    pub async fn levels(self) -> Option<AvatarLevels> {
+        let request = Object::new();
+        Reflect::set(&request, &"levels".into(), &true.into()).ok()?;
+        self.worker.post_message(&request).ok()?;
+        let reply = wasm_bindgen_futures::JsFuture::from(self.answer.clone()).await;
+        let bytes = Reflect::get(&reply.ok()?, &"levels".into()).ok()?;
+        if !bytes.is_instance_of::<Uint8Array>() {
+            return None;
+        }
+        AvatarLevels::from_bytes(&Uint8Array::new(&bytes).to_vec()).ok()
+    }
+}
+
+impl Drop for PendingLevels {
+    fn drop(&mut self) {
+        self.worker.terminate();
+    }
+}
+
 /// Fetches (or reads) and decodes an avatar off the page's thread. `label` names it in errors.
-pub async fn load(file: AvatarFile<'_>, label: &str, budget_bytes: u64) -> Result<Avatar, String> {
+pub async fn load(
+    file: AvatarFile<'_>,
+    label: &str,
+    budget_bytes: u64,
+) -> Result<(Avatar, PendingLevels), String> {
     let (module, script) = worker_setup()?;
     let worker = match spare_worker() {
         Some(worker) => worker,
@@ -149,36 +200,65 @@ pub async fn load(file: AvatarFile<'_>, label: &str, budget_bytes: u64) -> Resul
     set("label", &label.into()).map_err(js_error)?;
     set("budget", &(budget_bytes as f64).into()).map_err(js_error)?;
 
-    // The worker answers once: with the avatar's bytes or an error line. The handlers live
-    // until then (the executor runs at once, inside Promise::new).
-    let mut handlers = Vec::new();
-    let answer = js_sys::Promise::new(&mut |resolve, reject| {
-        let on_message = Closure::<dyn FnMut(JsValue)>::new(move |event: JsValue| {
-            let data = event.unchecked_into::<MessageEvent>().data();
-            let _ = resolve.call1(&JsValue::UNDEFINED, &data);
-        });
-        let on_error = Closure::<dyn FnMut(JsValue)>::new(move |event: JsValue| {
-            let text = Reflect::get(&event, &"message".into())
-                .ok()
-                .and_then(|m| m.as_string())
-                .unwrap_or_else(|| "the avatar loader stopped".into());
-            let _ = reject.call1(&JsValue::UNDEFINED, &text.into());
-        });
-        worker.set_onmessage(Some(on_message.as_ref().unchecked_ref()));
-        worker.set_onerror(Some(on_error.as_ref().unchecked_ref()));
-        handlers.extend([on_message, on_error]);
+    // The worker answers with the avatar's bytes or an error line, then (asked) with the
+    // levels. The executors run at once, inside Promise::new, handing out their functions.
+    let mut avatar_answer = None;
+    let avatar =
+        js_sys::Promise::new(&mut |resolve, reject| avatar_answer = Some((resolve, reject)));
+    let mut levels_answer = None;
+    let levels = js_sys::Promise::new(&mut |resolve, _| levels_answer = Some(resolve));
+    let (Some((resolve_avatar, reject_avatar)), Some(resolve_levels)) =
+        (avatar_answer, levels_answer)
+    else {
+        return Err("the avatar loader could not wait for its worker".into());
+    };
+    let resolve_levels_on_error = resolve_levels.clone();
+    let mut answered = 0;
+    let on_message = Closure::<dyn FnMut(JsValue)>::new(move |event: JsValue| {
+        let data = event.unchecked_into::<MessageEvent>().data();
+        let resolve = if answered == 0 {
+            &resolve_avatar
+        } else {
+            &resolve_levels
+        };
+        answered += 1;
+        let _ = resolve.call1(&JsValue::UNDEFINED, &data);
     });
+    let on_error = Closure::<dyn FnMut(JsValue)>::new(move |event: JsValue| {
+        let text = Reflect::get(&event, &"message".into())
+            .ok()
+            .and_then(|m| m.as_string())
+            .unwrap_or_else(|| "the avatar loader stopped".into());
+        let _ = reject_avatar.call1(&JsValue::UNDEFINED, &text.into());
+        let _ = resolve_levels_on_error.call0(&JsValue::UNDEFINED);
+    });
+    worker.set_onmessage(Some(on_message.as_ref().unchecked_ref()));
+    worker.set_onerror(Some(on_error.as_ref().unchecked_ref()));
+    let handlers = vec![on_message, on_error];
     worker.post_message(&message).map_err(js_error)?;
-    let reply = wasm_bindgen_futures::JsFuture::from(answer).await;
-    worker.terminate();
-    drop(handlers);
-    let reply = reply.map_err(js_error)?;
-    if let Some(error) = Reflect::get(&reply, &"error".into())
-        .ok()
-        .and_then(|e| e.as_string())
-    {
-        return Err(error);
+    let reply = wasm_bindgen_futures::JsFuture::from(avatar).await;
+    let decoded = reply.map_err(js_error).and_then(|reply| {
+        if let Some(error) = Reflect::get(&reply, &"error".into())
+            .ok()
+            .and_then(|e| e.as_string())
+        {
+            return Err(error);
+        }
+        let avatar = Reflect::get(&reply, &"avatar".into()).map_err(js_error)?;
+        Avatar::from_bytes(&Uint8Array::new(&avatar).to_vec()).map_err(|e| format!("{label}: {e}"))
+    });
+    match decoded {
+        Ok(avatar) => Ok((
+            avatar,
+            PendingLevels {
+                worker,
+                answer: levels,
+                _handlers: handlers,
+            },
+        )),
+        Err(e) => {
+            worker.terminate();
+            Err(e)
+        }
     }
-    let avatar = Reflect::get(&reply, &"avatar".into()).map_err(js_error)?;
-    Avatar::from_bytes(&Uint8Array::new(&avatar).to_vec()).map_err(|e| format!("{label}: {e}"))
 }

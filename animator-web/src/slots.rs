@@ -1,13 +1,16 @@
 //! The avatars the page shows: where each comes from, loading them (fetched and decoded in
 //! the loader worker), replacing them and adding one beside the others.
 
+use std::cell::RefCell;
+
+use kamen_avatar::lod::AvatarLevels;
 use kamen_avatar::{Avatar, Config, Rig};
 
 use crate::app::App;
 use crate::catalog::CatalogEntry;
 use crate::dom;
 use crate::gpu::GpuAvatar;
-use crate::loader::{self, AvatarFile};
+use crate::loader::{self, AvatarFile, PendingLevels};
 use crate::params::{self, AvatarSpec, Feed};
 
 /// Where an avatar comes from, and the feed it follows.
@@ -46,7 +49,14 @@ impl Source {
 pub(crate) struct Loaded {
     pub(crate) slot: usize,
     pub(crate) generation: u32,
-    pub(crate) result: Result<(Source, Avatar, Rig), String>,
+    pub(crate) arrival: Arrival,
+}
+
+/// What a load delivers: the avatar (or why not) with its loader worker, then, asked for, its
+/// levels of detail.
+pub(crate) enum Arrival {
+    Avatar(Box<Result<(Source, Avatar, Rig, PendingLevels), String>>),
+    Levels(AvatarLevels),
 }
 
 /// The relay's `/api/avatars`, or why it could not be read.
@@ -58,11 +68,16 @@ pub(crate) struct Slot {
     pub(crate) avatar: Option<GpuAvatar>,
     pub(crate) error: Option<String>,
     pub(crate) loading: bool,
+    /// The loader worker, until the avatar's levels of detail are asked for.
+    pub(crate) pending_levels: Option<PendingLevels>,
 }
 
-async fn load_avatar(source: Source, budget_bytes: u64) -> Result<(Source, Avatar, Rig), String> {
+async fn load_avatar(
+    source: Source,
+    budget_bytes: u64,
+) -> Result<(Source, Avatar, Rig, PendingLevels), String> {
     let label = source.label();
-    let (avatar, config_url, optional_config) = match &source {
+    let ((avatar, levels), config_url, optional_config) = match &source {
         Source::File(file, _) => {
             let avatar = loader::load(AvatarFile::Dropped(file), &label, budget_bytes).await?;
             (avatar, None, false)
@@ -92,7 +107,21 @@ async fn load_avatar(source: Source, budget_bytes: u64) -> Result<(Source, Avata
         None => None,
     };
     let rig = Rig::new(&avatar, config.as_ref()).map_err(|e| format!("{label}: {e}"))?;
-    Ok((source, avatar, rig))
+    Ok((source, avatar, rig, levels))
+}
+
+/// Hands a load's avatar (or error) to the page.
+fn deliver(
+    loads: &RefCell<Vec<Loaded>>,
+    slot: usize,
+    generation: u32,
+    result: Result<(Source, Avatar, Rig, PendingLevels), String>,
+) {
+    loads.borrow_mut().push(Loaded {
+        slot,
+        generation,
+        arrival: Arrival::Avatar(Box::new(result)),
+    });
 }
 
 impl App {
@@ -135,6 +164,7 @@ impl App {
             avatar: None,
             error: None,
             loading: true,
+            pending_levels: None,
         });
         self.sync_connections();
         let loads = self.loads.clone();
@@ -142,11 +172,7 @@ impl App {
         let budget = self.params.load_budget_bytes;
         wasm_bindgen_futures::spawn_local(async move {
             let result = load_avatar(source, budget).await;
-            loads.borrow_mut().push(Loaded {
-                slot,
-                generation,
-                result,
-            });
+            deliver(&loads, slot, generation, result);
         });
     }
 
@@ -159,9 +185,18 @@ impl App {
             let Some(slot) = self.slots.get_mut(load.slot) else {
                 continue;
             };
+            let result = match load.arrival {
+                Arrival::Avatar(result) => *result,
+                Arrival::Levels(levels) => {
+                    if let Some(avatar) = &mut slot.avatar {
+                        avatar.set_levels(&levels);
+                    }
+                    continue;
+                }
+            };
             slot.loading = false;
-            match load.result {
-                Ok((mut source, avatar, rig)) => {
+            match result {
+                Ok((mut source, avatar, rig, levels)) => {
                     // The feed may have changed while it loaded: the slot's is the current one.
                     source.set_feed(slot.source.feed().clone());
                     let label = source.label();
@@ -170,6 +205,7 @@ impl App {
                         Ok(mut gpu) => {
                             gpu.timeline.smoothing = self.params.smoothing;
                             slot.avatar = Some(gpu);
+                            slot.pending_levels = Some(levels);
                             self.relayout = true;
                         }
                         Err(e) => slot.error = Some(format!("{label}: {e}")),
@@ -189,6 +225,30 @@ impl App {
         }
     }
 
+    /// Once every avatar has been drawn, asks the loader workers for the levels of detail
+    /// (they are built after, not beside, the first frame's uploads and shader compiles).
+    pub(crate) fn request_levels(&mut self) {
+        if self.stats.first_frame_ms.is_none() {
+            return;
+        }
+        let generation = self.generation;
+        for (slot, s) in self.slots.iter_mut().enumerate() {
+            let Some(pending) = s.pending_levels.take() else {
+                continue;
+            };
+            let loads = self.loads.clone();
+            wasm_bindgen_futures::spawn_local(async move {
+                if let Some(levels) = pending.levels().await {
+                    loads.borrow_mut().push(Loaded {
+                        slot,
+                        generation,
+                        arrival: Arrival::Levels(levels),
+                    });
+                }
+            });
+        }
+    }
+
     /// The default avatar is not on the relay yet: show the first one it has, when it has any.
     fn show_first_catalog_avatar(&mut self) {
         let loads = self.loads.clone();
@@ -205,6 +265,7 @@ impl App {
             avatar: None,
             error: None,
             loading: true,
+            pending_levels: None,
         }];
         wasm_bindgen_futures::spawn_local(async move {
             let result = async {
@@ -225,11 +286,7 @@ impl App {
                 load_avatar(Source::Url(spec), budget).await
             }
             .await;
-            loads.borrow_mut().push(Loaded {
-                slot: 0,
-                generation,
-                result,
-            });
+            deliver(&loads, 0, generation, result);
         });
     }
 }

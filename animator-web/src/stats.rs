@@ -28,6 +28,19 @@ pub struct StageTimes {
     pub total: Average,
 }
 
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Triangles {
+    pub drawn: usize,
+    pub full: usize,
+}
+
+impl std::ops::AddAssign for Triangles {
+    fn add_assign(&mut self, other: Triangles) {
+        self.drawn += other.drawn;
+        self.full += other.full;
+    }
+}
+
 #[derive(Default)]
 pub struct Stats {
     pub frames: u64,
@@ -45,6 +58,8 @@ pub struct Stats {
     pub last_applied: Option<(Applied, u64)>,
     /// When the first frame with every avatar loaded was drawn (ms since navigation).
     pub first_frame_ms: Option<f64>,
+    /// Triangles the last frame drew, and how many the avatars have at full detail.
+    pub triangles: Triangles,
     window_start_ms: f64,
     window_frames: u64,
     window_messages: u64,

@@ -1,8 +1,11 @@
 // kamen-animator's avatar loader, on its own thread so the page keeps drawing and answering
 // while a large or hostile file is fetched and parsed (animator-web/src/loader.rs). One
 // message in (the compiled module, a URL or a dropped file, a label for errors, the memory
-// budget), one message out (the decoded avatar's bytes, or an error line).
-import init, { avatar_decode_requests, avatar_external_uris, decode_avatar, decoder_panic } from './kamen_animator.js';
+// budget), one out: the decoded avatar's bytes (or an error line); then, asked again, its
+// levels of detail (or null).
+import init, {
+  avatar_decode_requests, avatar_external_uris, avatar_levels, decode_avatar, decoder_panic,
+} from './kamen_animator.js';
 
 async function fetchBytes(url) {
   let response;
@@ -87,5 +90,18 @@ self.onmessage = async ({ data }) => {
     self.postMessage({ avatar }, [avatar.buffer]);
   } catch (e) {
     self.postMessage({ error: String(e?.message ?? e).split('\n')[0] });
+    return;
   }
+  // The levels wait until the page asks, once its avatars are drawn: building them beside the
+  // page's first upload and shader compiles would delay its first frame.
+  self.onmessage = ({ data: request }) => {
+    if (!request?.levels) return;
+    let levels = null;
+    try {
+      levels = avatar_levels() ?? null;
+    } catch {
+      // Without levels the avatar is drawn with all its triangles at any size.
+    }
+    self.postMessage({ levels }, levels ? [levels.buffer] : []);
+  };
 };

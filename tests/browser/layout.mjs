@@ -64,7 +64,15 @@ test('1, 2, 4 and 8 avatars: every head whole, in its own cell', async () => {
           const s = await snapshot(page, `head${i}`, a.head_rect);
           assert.ok(s.fraction > 0.1, `${n} avatars, avatar ${i} (${names[i]}) is not drawn there: ${JSON.stringify(s)}`);
         }
-        if (n === 8) await page.screenshot({ path: path.join(SHOTS, 'eight-avatars.png') });
+        if (n === 8) {
+          // The loader workers' levels of detail arrive after the avatars; in cells this small
+          // the large meshes are drawn with fewer triangles (at most a pixel away).
+          await waitHook(page, () => window.kamen.levels === 8, null, 120000);
+          await settle(page, 3);
+          const [drawn, full] = (await hook(page)).triangles;
+          assert.ok(drawn < 0.9 * full, `8 avatars draw ${drawn} of their ${full} triangles`);
+          await page.screenshot({ path: path.join(SHOTS, 'eight-avatars.png') });
+        }
       } finally {
         await page.close();
       }

@@ -21,6 +21,7 @@ pub mod constraint;
 pub mod expression;
 pub mod face;
 pub mod load;
+pub mod lod;
 pub mod look_at;
 pub mod mapping;
 mod material;

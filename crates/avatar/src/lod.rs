@@ -1,0 +1,279 @@
+//! Levels of detail for drawing an avatar small, as when several share a page: a primitive's
+//! triangles simplified by meshoptimizer over the same vertices, so skinning and morph targets
+//! apply to every level unchanged. A software GL (SwiftShader) pays per triangle as well as per
+//! pixel, and a head a few hundred pixels tall has many triangles smaller than a pixel: the
+//! renderer draws the coarsest level whose error stays under a pixel ([`choose`]). Errors are
+//! measured at rest; a level keeps a subset of the vertices, which morphs and joints move as in
+//! the full mesh.
+
+use glam::Vec3;
+use meshoptimizer_rs::{
+    Positions, SimplifyOptions, SimplifySettings, Workspace, simplify, simplify_scale,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::model::Avatar;
+
+/// One coarser set of triangles over a primitive's vertices.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Level {
+    pub indices: Vec<u32>,
+    /// The farthest any vertex of the full triangles lies from the level's surface, in the
+    /// model's units (measured: meshoptimizer's own estimate falls up to 8.5× short of it on the
+    /// shared avatars).
+    pub error: f32,
+}
+
+/// Primitives below this many triangles are not simplified (eyes, teeth: little to gain).
+const MIN_TRIANGLES: usize = 512;
+/// Each level aims at this share of the last one's triangles…
+const STEP: f32 = 0.5;
+/// …and one that keeps more than this share of the last one's is not worth a level.
+const MIN_GAIN: f32 = 0.8;
+const MAX_LEVELS: usize = 4;
+/// Levels that move the surface by more than this share of the primitive's size are not built
+/// (at the smallest a head is drawn they would still show), which also bounds the search for
+/// each level's error.
+const MAX_ERROR_SHARE: f32 = 0.005;
+
+/// How far, in screen pixels, a drawn level may stray from the full triangles.
+const MAX_PIXELS: f32 = 1.0;
+
+/// Coarser levels of a primitive's triangles, finest first, with their errors. Borders stay
+/// where they are (the lips, the eyelids, the edges of clothes: open edges that animation
+/// moves apart).
+pub fn levels(positions: &[Vec3], indices: &[u32]) -> Vec<Level> {
+    let mut out = Vec::new();
+    if indices.len() / 3 < MIN_TRIANGLES {
+        return out;
+    }
+    let packed: Vec<[f32; 3]> = positions.iter().map(|p| p.to_array()).collect();
+    let Ok(size) = simplify_scale(Positions::from_packed(&packed)) else {
+        return out;
+    };
+    let max_error = MAX_ERROR_SHARE * size;
+    let mut workspace = Workspace::default();
+    let mut count = indices.len();
+    for _ in 0..MAX_LEVELS {
+        let settings = SimplifySettings {
+            target_index_count: ((count as f32 * STEP) as usize / 3) * 3,
+            target_error: f32::MAX,
+            options: SimplifyOptions::LOCK_BORDER | SimplifyOptions::ERROR_ABSOLUTE,
+        };
+        let Ok(level) = simplify(
+            indices,
+            Positions::from_packed(&packed),
+            settings,
+            &mut workspace,
+        ) else {
+            break;
+        };
+        // Coarser levels only move the surface more: stop at the first past the limit, by
+        // meshoptimizer's estimate or by measure.
+        if level.indices.is_empty()
+            || level.indices.len() as f32 > count as f32 * MIN_GAIN
+            || level.error > max_error
+        {
+            break;
+        }
+        let error = deviation(positions, indices, &level.indices, max_error);
+        if error >= max_error {
+            break;
+        }
+        count = level.indices.len();
+        out.push(Level {
+            indices: level.indices,
+            error,
+        });
+    }
+    out
+}
+
+/// The farthest any vertex of `original`'s triangles lies from the surface of `level`'s
+/// triangles (over the same `positions`), found through a uniform grid of the level's
+/// triangles; `limit` where that is `limit` or more.
+fn deviation(positions: &[Vec3], original: &[u32], level: &[u32], limit: f32) -> f32 {
+    let grid = Grid::new(positions, level);
+    let mut used: Vec<u32> = original.to_vec();
+    used.sort_unstable();
+    used.dedup();
+    let mut farthest = 0.0f32;
+    for &v in &used {
+        farthest = farthest.max(grid.distance(positions[v as usize], limit));
+        if farthest >= limit {
+            return limit;
+        }
+    }
+    farthest
+}
+
+/// Triangles by the cells of a uniform grid their bounding boxes overlap.
+struct Grid {
+    triangles: Vec<[Vec3; 3]>,
+    cells: std::collections::HashMap<[i32; 3], Vec<u32>>,
+    cell: f32,
+    min: Vec3,
+    /// How many cells the grid spans along its longest side.
+    extent: i32,
+}
+
+impl Grid {
+    fn new(positions: &[Vec3], indices: &[u32]) -> Grid {
+        let triangles: Vec<[Vec3; 3]> = indices
+            .chunks_exact(3)
+            .map(|t| [0, 1, 2].map(|k| positions[t[k] as usize]))
+            .collect();
+        let (min, max) = triangles.iter().flatten().fold(
+            (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)),
+            |(lo, hi), p| (lo.min(*p), hi.max(*p)),
+        );
+        // About as many cells on the surface as triangles: a cell the size of an average
+        // triangle's edge.
+        let mean_edge = triangles
+            .iter()
+            .map(|[a, b, c]| (a.distance(*b) + b.distance(*c) + c.distance(*a)) / 3.0)
+            .sum::<f32>()
+            / triangles.len().max(1) as f32;
+        let size = (max - min).max_element().max(f32::MIN_POSITIVE);
+        let cell = mean_edge.max(size / 256.0).max(f32::MIN_POSITIVE);
+        let mut grid = Grid {
+            triangles,
+            cells: Default::default(),
+            cell,
+            min,
+            extent: (size / cell).ceil() as i32 + 1,
+        };
+        for (i, t) in grid.triangles.iter().enumerate() {
+            let lo = grid.at(t[0].min(t[1]).min(t[2]));
+            let hi = grid.at(t[0].max(t[1]).max(t[2]));
+            for x in lo[0]..=hi[0] {
+                for y in lo[1]..=hi[1] {
+                    for z in lo[2]..=hi[2] {
+                        grid.cells.entry([x, y, z]).or_default().push(i as u32);
+                    }
+                }
+            }
+        }
+        grid
+    }
+
+    fn at(&self, p: Vec3) -> [i32; 3] {
+        ((p - self.min) / self.cell).floor().as_ivec3().to_array()
+    }
+
+    /// Distance from `p` to the nearest triangle (`limit` where none is nearer): the cells
+    /// within `r` of `p`'s, `r` doubling until the nearest found lies within the searched cube.
+    fn distance(&self, p: Vec3, limit: f32) -> f32 {
+        let c = self.at(p);
+        let mut best = f32::INFINITY;
+        let mut searched = -1;
+        let mut r = 1;
+        loop {
+            for x in c[0] - r..=c[0] + r {
+                for y in c[1] - r..=c[1] + r {
+                    for z in c[2] - r..=c[2] + r {
+                        // Only the shell not searched before.
+                        let ring = (x - c[0]).abs().max((y - c[1]).abs()).max((z - c[2]).abs());
+                        if ring <= searched {
+                            continue;
+                        }
+                        for &t in self.cells.get(&[x, y, z]).map_or(&[][..], Vec::as_slice) {
+                            let [a, b, c] = self.triangles[t as usize];
+                            best = best.min(point_triangle_distance(p, a, b, c));
+                        }
+                    }
+                }
+            }
+            // Everything nearer than `r` cells is in the searched cube.
+            let searched_to = r as f32 * self.cell;
+            if best <= searched_to || searched_to >= limit || r > self.extent {
+                return best.min(limit);
+            }
+            searched = r;
+            r *= 2;
+        }
+    }
+}
+
+/// Distance from `p` to the triangle `abc` (Ericson, Real-Time Collision Detection, 5.1.5:
+/// the closest point by Voronoi region).
+pub fn point_triangle_distance(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> f32 {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(ap), ac.dot(ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return p.distance(a);
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(bp), ac.dot(bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return p.distance(b);
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return p.distance(a + ab * (d1 / (d1 - d3)));
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(cp), ac.dot(cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return p.distance(c);
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return p.distance(a + ac * (d2 / (d2 - d6)));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && d4 - d3 >= 0.0 && d5 - d6 >= 0.0 {
+        return p.distance(b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6))));
+    }
+    let denom = 1.0 / (va + vb + vc);
+    p.distance(a + ab * (vb * denom) + ac * (vc * denom))
+}
+
+/// The level to draw at `pixels_per_unit` (screen pixels per model unit where the primitive
+/// is), given the levels' errors: the coarsest whose error stays under [`MAX_PIXELS`], `None`
+/// for the full triangles.
+pub fn choose(errors: &[f32], pixels_per_unit: f32) -> Option<usize> {
+    errors
+        .iter()
+        .rposition(|e| e * pixels_per_unit <= MAX_PIXELS)
+}
+
+/// The levels of every primitive of an avatar, by mesh and primitive.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct AvatarLevels {
+    pub meshes: Vec<Vec<Vec<Level>>>,
+}
+
+impl AvatarLevels {
+    pub fn of(avatar: &Avatar) -> AvatarLevels {
+        let meshes = avatar
+            .meshes
+            .iter()
+            .map(|m| {
+                m.primitives
+                    .iter()
+                    .map(|p| levels(&p.positions, &p.indices))
+                    .collect()
+            })
+            .collect();
+        AvatarLevels { meshes }
+    }
+
+    /// Compact bytes, for the page's loader worker to send them to the page.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        postcard::to_allocvec(self).expect("levels always serialize")
+    }
+
+    pub fn from_bytes(bytes: &[u8]) -> Result<AvatarLevels, String> {
+        postcard::from_bytes(bytes)
+            .map_err(|e| format!("the levels of detail do not read back: {e}"))
+    }
+
+    /// The levels of `mesh`'s `primitive` (none if it has none or the indices are unknown).
+    pub fn of_primitive(&self, mesh: usize, primitive: usize) -> &[Level] {
+        self.meshes
+            .get(mesh)
+            .and_then(|m| m.get(primitive))
+            .map_or(&[], Vec::as_slice)
+    }
+}
