@@ -5,7 +5,7 @@ use std::cell::{Cell, RefCell};
 use std::rc::Rc;
 
 use glam::{Mat4 as GMat4, Vec3 as GVec3};
-use kamen_avatar::skeleton::Bounds;
+use kamen_avatar::skeleton::{self, Bounds};
 use kamen_avatar::spring::SpringState;
 use kamen_avatar::{Avatar, Morpher, Pose, Rig, Timeline, world_matrices};
 use three_d::*;
@@ -274,21 +274,22 @@ struct Draw {
     morpher: Option<Morpher>,
     /// Drawn in the first, opaque part of the order, sorted nearest first each frame.
     opaque: bool,
-    /// The centre of the primitive's bounds at rest, in its mesh's space.
-    center: GVec3,
+    /// The primitive's bounding box in its mesh's space (rigid meshes).
+    bounds: Bounds,
+    /// Skinned: the box of the vertices each joint moves, by skin slot.
+    joint_bounds: Vec<(usize, Bounds)>,
 }
 
-/// The centre of `positions`' bounding box.
-fn bounds_center(positions: &[GVec3]) -> GVec3 {
-    let (min, max) = positions.iter().fold(
-        (GVec3::splat(f32::MAX), GVec3::splat(f32::MIN)),
-        |(min, max), p| (min.min(*p), max.max(*p)),
-    );
-    if positions.is_empty() {
-        GVec3::ZERO
-    } else {
-        0.5 * (min + max)
-    }
+/// Screen pixels per model unit where a draw placed in the world as `bounds` at `scale` comes
+/// nearest to `camera` (infinite with the camera inside the box), so that a level chosen by it
+/// strays under a pixel on every part of the primitive.
+fn pixels_per_unit((bounds, scale): (Bounds, f32), camera: &Camera) -> f32 {
+    let p = camera.position();
+    let nearest = bounds.distance_to(GVec3::new(p.x, p.y, p.z));
+    // The projection's y scale is 1 / tan(fov / 2): half the viewport's height per world unit
+    // at distance 1.
+    let half_height = camera.viewport().height as f32 * camera.projection().y.y / 2.0;
+    half_height * scale / nearest.max(1e-6)
 }
 
 /// An avatar on the GPU with its mapping, pose and jitter buffer.
@@ -372,7 +373,15 @@ impl GpuAvatar {
                     material: prim.material.unwrap_or(usize::MAX),
                     morpher: (!prim.targets.is_empty()).then(|| Morpher::new(prim)),
                     opaque: true,
-                    center: bounds_center(&prim.positions),
+                    bounds: Bounds::of(prim.positions.iter().copied()).unwrap_or(Bounds {
+                        min: GVec3::ZERO,
+                        max: GVec3::ZERO,
+                    }),
+                    joint_bounds: if skin.is_some() {
+                        skeleton::joint_bounds(prim)
+                    } else {
+                        Vec::new()
+                    },
                 });
             }
         }
@@ -507,11 +516,13 @@ impl GpuAvatar {
         // orders them: a software rasterizer (SwiftShader) skips the hidden fragments of later
         // draws by their depth, so a face drawn before the head behind it saves shading.
         // MToon outlines right after their surfaces.
-        let pixels_per_unit = self.pixels_per_unit(camera);
+        let placed: Vec<(Bounds, f32)> = self.draws.iter().map(|d| self.placed(d)).collect();
         let mut triangles = Triangles::default();
-        for draw in self.draw_order(camera).into_iter().map(|i| &self.draws[i]) {
-            let (center, scale) = self.placed(draw);
-            triangles += draw.geometry.choose_level(pixels_per_unit(center) * scale);
+        for i in self.draw_order(camera, &placed) {
+            let draw = &self.draws[i];
+            triangles += draw
+                .geometry
+                .choose_level(pixels_per_unit(placed[i], camera));
             match self.mtoon_of(draw.material) {
                 Some(surface) => {
                     for pass in surface.surface_passes(&self.mtoon_textures, scene) {
@@ -541,12 +552,12 @@ impl GpuAvatar {
 
     /// Indices into `draws`: the opaque ones by distance from `camera` (a stable sort, so
     /// equally near draws keep their grouping by program and material), then the blended ones.
-    fn draw_order(&self, camera: &Camera) -> Vec<usize> {
+    fn draw_order(&self, camera: &Camera, placed: &[(Bounds, f32)]) -> Vec<usize> {
         let view = GMat4::from_cols_array_2d(&camera.view().into());
         let opaque = self.draws.iter().take_while(|d| d.opaque).count();
-        let depth: Vec<f32> = self.draws[..opaque]
+        let depth: Vec<f32> = placed[..opaque]
             .iter()
-            .map(|d| -view.transform_point3(self.placed(d).0).z)
+            .map(|(bounds, _)| -view.transform_point3(bounds.center()).z)
             .collect();
         let mut order: Vec<usize> = (0..opaque).collect();
         order.sort_by(|&a, &b| depth[a].total_cmp(&depth[b]));
@@ -554,36 +565,20 @@ impl GpuAvatar {
         order
     }
 
-    /// Where a draw's centre is in the world, and how much its mesh is scaled there. Skinned
-    /// vertices are placed by their joints; their bind pose is the model's, and their scale
-    /// that of a joint's matrix (exporters often scale the armature, e.g. centimetres).
-    fn placed(&self, d: &Draw) -> (GVec3, f32) {
+    /// The world box of a draw as posed this frame, and the largest scale its mesh is drawn
+    /// at (world units per model unit; exporters often scale the armature, e.g. centimetres).
+    fn placed(&self, d: &Draw) -> (Bounds, f32) {
         let skin = self.avatar.nodes[d.node]
             .skin
             .map(|s| &self.avatar.skins[s]);
-        let (world, scaling) = match (&d.geometry.skin, skin) {
-            (Some(_), Some(skin)) => {
-                let joint = skin
-                    .joints
-                    .first()
-                    .zip(skin.inverse_bind_matrices.first())
-                    .map_or(self.placement, |(&j, ibm)| self.world[j] * *ibm);
-                (self.placement, joint)
-            }
-            _ => (self.world[d.node], self.world[d.node]),
-        };
-        let scale = scaling.to_scale_rotation_translation().0.max_element();
-        (world.transform_point3(d.center), scale)
-    }
-
-    /// Screen pixels per world unit at a point, through `camera`.
-    fn pixels_per_unit(&self, camera: &Camera) -> impl Fn(GVec3) -> f32 {
-        let p = camera.position();
-        let eye = GVec3::new(p.x, p.y, p.z);
-        // The projection's y scale is 1 / tan(fov / 2): half the viewport's height per unit
-        // at distance 1.
-        let half_height = camera.viewport().height as f32 * camera.projection().y.y / 2.0;
-        move |at| half_height / eye.distance(at).max(1e-6)
+        if let (Some(_), Some(skin)) = (&d.geometry.skin, skin)
+            && let Some(posed) = skeleton::posed_bounds(skin, &d.joint_bounds, &self.world)
+        {
+            return posed;
+        }
+        let world = self.world[d.node];
+        let scale = world.to_scale_rotation_translation().0.max_element();
+        (d.bounds.transformed(world), scale)
     }
 
     /// Attaches the levels of detail the loader worker built.

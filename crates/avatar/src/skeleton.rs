@@ -3,7 +3,7 @@
 use glam::{Mat4, Quat, Vec3};
 
 use crate::expression::Expressions;
-use crate::model::Avatar;
+use crate::model::{Avatar, Primitive, Skin};
 
 /// What the mapping writes each frame: local rotations of every node and morph weights of
 /// every mesh.
@@ -58,6 +58,59 @@ pub fn joint_matrices(avatar: &Avatar, mesh_node: usize, world: &[Mat4]) -> Vec<
         .collect()
 }
 
+/// The bind-space box of the vertices each joint of a skinned primitive moves, by the joint's
+/// slot in the skin, for bounding the primitive as posed ([`posed_bounds`]).
+pub fn joint_bounds(prim: &Primitive) -> Vec<(usize, Bounds)> {
+    let mut by_slot: Vec<Option<Bounds>> = Vec::new();
+    for (p, (j, w)) in prim
+        .positions
+        .iter()
+        .zip(prim.joints.iter().zip(prim.weights.iter()))
+    {
+        for k in (0..4).filter(|&k| w[k] > 0.0) {
+            let slot = j[k] as usize;
+            if by_slot.len() <= slot {
+                by_slot.resize(slot + 1, None);
+            }
+            let b = by_slot[slot].get_or_insert(Bounds { min: *p, max: *p });
+            *b = Bounds {
+                min: b.min.min(*p),
+                max: b.max.max(*p),
+            };
+        }
+    }
+    by_slot
+        .into_iter()
+        .enumerate()
+        .filter_map(|(slot, b)| b.map(|b| (slot, b)))
+        .collect()
+}
+
+/// The world box holding every vertex of a skinned primitive posed by `world` (morphs
+/// aside): linear blend skinning keeps a vertex within the hull of where its joints move it,
+/// so within the union of its joints' boxes, each moved by its joint. Also the largest scale
+/// of those joints' matrices (world units per bind-space unit).
+pub fn posed_bounds(
+    skin: &Skin,
+    joint_bounds: &[(usize, Bounds)],
+    world: &[Mat4],
+) -> Option<(Bounds, f32)> {
+    let mut scale = 0.0f32;
+    let moved = joint_bounds.iter().filter_map(|&(slot, b)| {
+        let m = world[*skin.joints.get(slot)?] * *skin.inverse_bind_matrices.get(slot)?;
+        scale = scale.max(
+            m.x_axis
+                .truncate()
+                .length()
+                .max(m.y_axis.truncate().length())
+                .max(m.z_axis.truncate().length()),
+        );
+        Some(b.transformed(m))
+    });
+    let bounds = Bounds::of(moved.flat_map(|b| [b.min, b.max]))?;
+    Some((bounds, scale))
+}
+
 /// World positions of one primitive's vertices (CPU linear blend skinning), from the given
 /// (possibly morphed) positions.
 pub fn skin_positions(
@@ -101,7 +154,7 @@ pub struct Bounds {
 }
 
 impl Bounds {
-    fn of(points: impl Iterator<Item = Vec3>) -> Option<Bounds> {
+    pub fn of(points: impl Iterator<Item = Vec3>) -> Option<Bounds> {
         let mut b: Option<Bounds> = None;
         for p in points {
             b = Some(match b {
@@ -121,6 +174,23 @@ impl Bounds {
 
     pub fn size(&self) -> Vec3 {
         self.max - self.min
+    }
+
+    /// The box around this one's eight corners moved by `m`.
+    pub fn transformed(&self, m: Mat4) -> Bounds {
+        let corner = |k: usize| {
+            Vec3::select(
+                glam::BVec3::new(k & 1 != 0, k & 2 != 0, k & 4 != 0),
+                self.max,
+                self.min,
+            )
+        };
+        Bounds::of((0..8).map(|k| m.transform_point3(corner(k)))).expect("eight corners")
+    }
+
+    /// How far `p` is from the box (0 inside it).
+    pub fn distance_to(&self, p: Vec3) -> f32 {
+        p.clamp(self.min, self.max).distance(p)
     }
 }
 

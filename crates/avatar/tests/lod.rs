@@ -135,3 +135,63 @@ fn levels_of_real_avatars() {
     );
     assert_eq!((grid, full), (all, all));
 }
+
+/// The renderer picks a level by how near the camera comes to a primitive's box as posed: the
+/// union of its joints' boxes, each moved by its joint. At rest and with the head turned, that
+/// box holds every skinned vertex, whatever the bind space (VALID's is ±1 with centimetre
+/// joints; the robot's rest pose is not its bind pose).
+#[test]
+fn posed_bounds_hold_every_skinned_vertex() {
+    use kamen_avatar::skeleton::{
+        Bounds, joint_bounds, posed_bounds, skin_positions, world_matrices,
+    };
+    use kamen_avatar::{Face, Pose, Rig};
+    let kamen =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/avatars/kamen.glb");
+    let mut checked = 0;
+    for path in [
+        kamen,
+        kamen_testdata::avatar_path("valid_white_m_1_casual.plain.glb"),
+        kamen_testdata::avatar_path("robot_expressive.glb"),
+    ] {
+        let avatar = load(&path);
+        let rig = Rig::new(&avatar, None).unwrap();
+        let mut turned = Pose::rest(&avatar);
+        let mut face = Face::default();
+        face.head.yaw = 0.6;
+        face.head.pitch = -0.35;
+        rig.apply(&avatar, &face, &mut turned);
+        for pose in [Pose::rest(&avatar), turned] {
+            let world = world_matrices(&avatar, &pose.rotations, glam::Mat4::IDENTITY);
+            for n in avatar.mesh_nodes() {
+                let Some(skin) = avatar.nodes[n].skin.map(|s| &avatar.skins[s]) else {
+                    continue;
+                };
+                let mesh = &avatar.meshes[avatar.nodes[n].mesh.unwrap()];
+                for (p, prim) in mesh.primitives.iter().enumerate() {
+                    let skinned = skin_positions(&avatar, n, p, &prim.positions, &world);
+                    let (boxed, scale) = posed_bounds(skin, &joint_bounds(prim), &world).unwrap();
+                    assert!(scale > 0.0);
+                    let slack = 1e-4 * boxed.size().max_element();
+                    let outside = skinned
+                        .iter()
+                        .filter(|v| boxed.distance_to(**v) > slack)
+                        .count();
+                    assert_eq!(outside, 0, "{}: vertices outside {boxed:?}", path.display());
+                    checked += 1;
+                }
+            }
+        }
+    }
+    assert!(checked > 20, "{checked} skinned primitives");
+    // The distance to a box: zero inside, to the nearest face, edge or corner outside.
+    let unit = Bounds {
+        min: Vec3::ZERO,
+        max: Vec3::ONE,
+    };
+    assert_eq!(unit.distance_to(Vec3::splat(0.5)), 0.0);
+    assert!((unit.distance_to(Vec3::new(0.5, 3.0, 0.5)) - 2.0).abs() < 1e-6);
+    assert!((unit.distance_to(Vec3::new(2.0, 2.0, 0.5)) - 2f32.sqrt()).abs() < 1e-6);
+    let turned = unit.transformed(glam::Mat4::from_rotation_z(std::f32::consts::FRAC_PI_4));
+    assert!((turned.size().x - 2f32.sqrt()).abs() < 1e-5);
+}
