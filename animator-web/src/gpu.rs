@@ -5,6 +5,7 @@ use std::cell::{Cell, RefCell};
 use std::rc::Rc;
 
 use glam::{Mat4 as GMat4, Vec3 as GVec3};
+use kamen_avatar::lod::LevelError;
 use kamen_avatar::skeleton::{self, Bounds};
 use kamen_avatar::spring::SpringState;
 use kamen_avatar::{Avatar, Morpher, Pose, Rig, Timeline, world_matrices};
@@ -82,7 +83,7 @@ pub struct SkinnedGeometry {
     /// Coarser triangles over the same vertices and their errors in the mesh's units (see
     /// `kamen_avatar::lod`; none until the loader worker has sent them), and the one chosen
     /// for this frame's draw.
-    levels: Vec<(ElementBuffer<u32>, f32)>,
+    levels: Vec<(ElementBuffer<u32>, LevelError)>,
     level: Cell<Option<usize>>,
     skin: Option<SkinBuffers>,
     /// World matrix of unskinned primitives (skinned ones are placed by their joints), and the
@@ -152,17 +153,16 @@ impl SkinnedGeometry {
             .map(|l| {
                 (
                     ElementBuffer::new_with_data(&self.context, &l.indices),
-                    l.error,
+                    l.error.clone(),
                 )
             })
             .collect();
     }
 
-    /// Draws the coarsest level whose error stays under a pixel at `pixels_per_unit`;
-    /// returns the triangles it will draw and its full count.
-    fn choose_level(&self, pixels_per_unit: f32) -> Triangles {
-        let errors: Vec<f32> = self.levels.iter().map(|(_, e)| *e).collect();
-        let level = kamen_avatar::lod::choose(&errors, pixels_per_unit);
+    /// Draws the coarsest level that strays under a pixel where the primitive is drawn (see
+    /// [`Placed`]); returns the triangles it will draw and its full count.
+    fn choose_level(&self, (whole, by_joint): (f32, Vec<f32>)) -> Triangles {
+        let level = kamen_avatar::lod::choose(self.levels.iter().map(|(_, e)| e), whole, &by_joint);
         self.level.set(level);
         let count = |b: &ElementBuffer<u32>| b.count() as usize / 3;
         Triangles {
@@ -280,16 +280,41 @@ struct Draw {
     joint_bounds: Vec<(usize, Bounds)>,
 }
 
-/// Screen pixels per model unit where a draw placed in the world as `bounds` at `scale` comes
-/// nearest to `camera` (infinite with the camera inside the box), so that a level chosen by it
-/// strays under a pixel on every part of the primitive.
-fn pixels_per_unit((bounds, scale): (Bounds, f32), camera: &Camera) -> f32 {
-    let p = camera.position();
-    let nearest = bounds.distance_to(GVec3::new(p.x, p.y, p.z));
-    // The projection's y scale is 1 / tan(fov / 2): half the viewport's height per world unit
-    // at distance 1.
-    let half_height = camera.viewport().height as f32 * camera.projection().y.y / 2.0;
-    half_height * scale / nearest.max(1e-6)
+/// Where a draw is in the world this frame.
+struct Placed {
+    /// The box holding its vertices as posed.
+    bounds: Bounds,
+    /// Skinned: each joint's box as posed, by skin slot.
+    joints: Vec<(usize, Bounds)>,
+    /// The largest scale its mesh is drawn at (world units per model unit; exporters often
+    /// scale the armature, e.g. centimetres).
+    scale: f32,
+}
+
+impl Placed {
+    /// Screen pixels per model unit where the draw comes nearest `camera` (infinite with the
+    /// camera inside its box), as a whole and by joint slot, for
+    /// [`kamen_avatar::lod::LevelError::pixels`].
+    fn pixels_per_unit(&self, camera: &Camera) -> (f32, Vec<f32>) {
+        let p = camera.position();
+        let eye = GVec3::new(p.x, p.y, p.z);
+        // The projection's y scale is 1 / tan(fov / 2): half the viewport's height per world
+        // unit at distance 1.
+        let half_height = camera.viewport().height as f32 * camera.projection().y.y / 2.0;
+        let at = |b: &Bounds| half_height * self.scale / b.distance_to(eye).max(1e-6);
+        let mut by_joint = vec![
+            0.0;
+            self.joints
+                .iter()
+                .map(|(slot, _)| slot + 1)
+                .max()
+                .unwrap_or(0)
+        ];
+        for (slot, b) in &self.joints {
+            by_joint[*slot] = at(b);
+        }
+        (at(&self.bounds), by_joint)
+    }
 }
 
 /// An avatar on the GPU with its mapping, pose and jitter buffer.
@@ -516,13 +541,13 @@ impl GpuAvatar {
         // orders them: a software rasterizer (SwiftShader) skips the hidden fragments of later
         // draws by their depth, so a face drawn before the head behind it saves shading.
         // MToon outlines right after their surfaces.
-        let placed: Vec<(Bounds, f32)> = self.draws.iter().map(|d| self.placed(d)).collect();
+        let placed: Vec<Placed> = self.draws.iter().map(|d| self.placed(d)).collect();
         let mut triangles = Triangles::default();
         for i in self.draw_order(camera, &placed) {
             let draw = &self.draws[i];
             triangles += draw
                 .geometry
-                .choose_level(pixels_per_unit(placed[i], camera));
+                .choose_level(placed[i].pixels_per_unit(camera));
             match self.mtoon_of(draw.material) {
                 Some(surface) => {
                     for pass in surface.surface_passes(&self.mtoon_textures, scene) {
@@ -552,12 +577,12 @@ impl GpuAvatar {
 
     /// Indices into `draws`: the opaque ones by distance from `camera` (a stable sort, so
     /// equally near draws keep their grouping by program and material), then the blended ones.
-    fn draw_order(&self, camera: &Camera, placed: &[(Bounds, f32)]) -> Vec<usize> {
+    fn draw_order(&self, camera: &Camera, placed: &[Placed]) -> Vec<usize> {
         let view = GMat4::from_cols_array_2d(&camera.view().into());
         let opaque = self.draws.iter().take_while(|d| d.opaque).count();
         let depth: Vec<f32> = placed[..opaque]
             .iter()
-            .map(|(bounds, _)| -view.transform_point3(bounds.center()).z)
+            .map(|p| -view.transform_point3(p.bounds.center()).z)
             .collect();
         let mut order: Vec<usize> = (0..opaque).collect();
         order.sort_by(|&a, &b| depth[a].total_cmp(&depth[b]));
@@ -565,20 +590,27 @@ impl GpuAvatar {
         order
     }
 
-    /// The world box of a draw as posed this frame, and the largest scale its mesh is drawn
-    /// at (world units per model unit; exporters often scale the armature, e.g. centimetres).
-    fn placed(&self, d: &Draw) -> (Bounds, f32) {
+    /// Where a draw is as posed this frame.
+    fn placed(&self, d: &Draw) -> Placed {
         let skin = self.avatar.nodes[d.node]
             .skin
             .map(|s| &self.avatar.skins[s]);
-        if let (Some(_), Some(skin)) = (&d.geometry.skin, skin)
-            && let Some(posed) = skeleton::posed_bounds(skin, &d.joint_bounds, &self.world)
-        {
-            return posed;
+        if let (Some(_), Some(skin)) = (&d.geometry.skin, skin) {
+            let (joints, scale) = skeleton::posed_joint_bounds(skin, &d.joint_bounds, &self.world);
+            if let Some(bounds) = skeleton::union(&joints) {
+                return Placed {
+                    bounds,
+                    joints,
+                    scale,
+                };
+            }
         }
         let world = self.world[d.node];
-        let scale = world.to_scale_rotation_translation().0.max_element();
-        (d.bounds.transformed(world), scale)
+        Placed {
+            bounds: d.bounds.transformed(world),
+            joints: Vec::new(),
+            scale: world.to_scale_rotation_translation().0.max_element(),
+        }
     }
 
     /// Attaches the levels of detail the loader worker built.

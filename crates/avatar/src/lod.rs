@@ -18,10 +18,36 @@ use crate::model::Avatar;
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Level {
     pub indices: Vec<u32>,
-    /// The farthest any vertex of the full triangles lies from the level's surface, in the
-    /// model's units (measured: meshoptimizer's own estimate falls up to 8.5× short of it on the
-    /// shared avatars).
-    pub error: f32,
+    pub error: LevelError,
+}
+
+/// How far a level strays from the full triangles, in the model's units: the farthest any
+/// vertex of the full triangles lies from the level's surface (measured: meshoptimizer's own
+/// estimate falls up to 8.5× short of it on the shared avatars).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct LevelError {
+    pub whole: f32,
+    /// Skinned primitives: the farthest among the vertices each joint moves, by the joint's
+    /// slot in the skin (0 where it moves none), so that a body seen from its face is held
+    /// to its face's error and not its hands'.
+    pub by_joint: Vec<f32>,
+}
+
+impl LevelError {
+    /// How far, in pixels, the level strays drawn at `whole` pixels per model unit, or, where
+    /// both are known, at `by_joint` pixels per unit for each joint's vertices: a vertex lies
+    /// no nearer the camera than the nearest of its joints' boxes, and strays no more than any
+    /// of its joints' errors.
+    pub fn pixels(&self, whole: f32, by_joint: &[f32]) -> f32 {
+        if self.by_joint.is_empty() || by_joint.len() < self.by_joint.len() {
+            return self.whole * whole;
+        }
+        self.by_joint
+            .iter()
+            .zip(by_joint)
+            .map(|(e, p)| e * p)
+            .fold(0.0, f32::max)
+    }
 }
 
 /// Primitives below this many triangles are not simplified (eyes, teeth: little to gain).
@@ -42,7 +68,13 @@ const MAX_PIXELS: f32 = 1.0;
 /// Coarser levels of a primitive's triangles, finest first, with their errors. Borders stay
 /// where they are (the lips, the eyelids, the edges of clothes: open edges that animation
 /// moves apart).
-pub fn levels(positions: &[Vec3], indices: &[u32]) -> Vec<Level> {
+/// `joints` and `weights` are the skinned vertices' (empty for a rigid primitive).
+pub fn levels(
+    positions: &[Vec3],
+    indices: &[u32],
+    joints: &[[u16; 4]],
+    weights: &[[f32; 4]],
+) -> Vec<Level> {
     let mut out = Vec::new();
     if indices.len() / 3 < MIN_TRIANGLES {
         return out;
@@ -76,35 +108,58 @@ pub fn levels(positions: &[Vec3], indices: &[u32]) -> Vec<Level> {
         {
             break;
         }
-        let error = deviation(positions, indices, &level.indices, max_error);
-        if error >= max_error {
+        let Some(deviations) = deviations(positions, indices, &level.indices, max_error) else {
             break;
-        }
+        };
         count = level.indices.len();
         out.push(Level {
             indices: level.indices,
-            error,
+            error: level_error(&deviations, joints, weights),
         });
     }
     out
 }
 
-/// The farthest any vertex of `original`'s triangles lies from the surface of `level`'s
-/// triangles (over the same `positions`), found through a uniform grid of the level's
-/// triangles; `limit` where that is `limit` or more.
-fn deviation(positions: &[Vec3], original: &[u32], level: &[u32], limit: f32) -> f32 {
+/// How far each vertex of `original`'s triangles lies from the surface of `level`'s triangles
+/// (over the same `positions`), found through a uniform grid of the level's triangles; `None`
+/// where one lies `limit` or farther.
+fn deviations(
+    positions: &[Vec3],
+    original: &[u32],
+    level: &[u32],
+    limit: f32,
+) -> Option<Vec<(u32, f32)>> {
     let grid = Grid::new(positions, level);
     let mut used: Vec<u32> = original.to_vec();
     used.sort_unstable();
     used.dedup();
-    let mut farthest = 0.0f32;
-    for &v in &used {
-        farthest = farthest.max(grid.distance(positions[v as usize], limit));
-        if farthest >= limit {
-            return limit;
+    used.into_iter()
+        .map(|v| {
+            let d = grid.distance(positions[v as usize], limit);
+            (d < limit).then_some((v, d))
+        })
+        .collect()
+}
+
+/// The farthest of the vertices' `deviations`, as a whole and by the joints that move them.
+fn level_error(deviations: &[(u32, f32)], joints: &[[u16; 4]], weights: &[[f32; 4]]) -> LevelError {
+    let whole = deviations.iter().map(|&(_, d)| d).fold(0.0, f32::max);
+    let mut by_joint: Vec<f32> = Vec::new();
+    if joints.len() == weights.len() {
+        for &(v, d) in deviations {
+            let (Some(j), Some(w)) = (joints.get(v as usize), weights.get(v as usize)) else {
+                continue;
+            };
+            for k in (0..4).filter(|&k| w[k] > 0.0) {
+                let slot = j[k] as usize;
+                if by_joint.len() <= slot {
+                    by_joint.resize(slot + 1, 0.0);
+                }
+                by_joint[slot] = by_joint[slot].max(d);
+            }
         }
     }
-    farthest
+    LevelError { whole, by_joint }
 }
 
 /// Triangles by the cells of a uniform grid their bounding boxes overlap.
@@ -229,13 +284,17 @@ pub fn point_triangle_distance(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> f32 {
     p.distance(a + ab * (vb * denom) + ac * (vc * denom))
 }
 
-/// The level to draw at `pixels_per_unit` (screen pixels per model unit where the primitive
-/// is), given the levels' errors: the coarsest whose error stays under [`MAX_PIXELS`], `None`
-/// for the full triangles.
-pub fn choose(errors: &[f32], pixels_per_unit: f32) -> Option<usize> {
+/// The level to draw, given the levels' errors and where the primitive is drawn (screen pixels
+/// per model unit, see [`LevelError::pixels`]): the coarsest that strays under [`MAX_PIXELS`],
+/// `None` for the full triangles.
+pub fn choose<'a>(
+    errors: impl DoubleEndedIterator<Item = &'a LevelError> + ExactSizeIterator,
+    whole: f32,
+    by_joint: &[f32],
+) -> Option<usize> {
     errors
-        .iter()
-        .rposition(|e| e * pixels_per_unit <= MAX_PIXELS)
+        .into_iter()
+        .rposition(|e| e.pixels(whole, by_joint) <= MAX_PIXELS)
 }
 
 /// The levels of every primitive of an avatar, by mesh and primitive.
@@ -252,7 +311,7 @@ impl AvatarLevels {
             .map(|m| {
                 m.primitives
                     .iter()
-                    .map(|p| levels(&p.positions, &p.indices))
+                    .map(|p| levels(&p.positions, &p.indices, &p.joints, &p.weights))
                     .collect()
             })
             .collect();

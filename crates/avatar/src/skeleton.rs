@@ -59,7 +59,7 @@ pub fn joint_matrices(avatar: &Avatar, mesh_node: usize, world: &[Mat4]) -> Vec<
 }
 
 /// The bind-space box of the vertices each joint of a skinned primitive moves, by the joint's
-/// slot in the skin, for bounding the primitive as posed ([`posed_bounds`]).
+/// slot in the skin, for bounding the primitive as posed ([`posed_joint_bounds`]).
 pub fn joint_bounds(prim: &Primitive) -> Vec<(usize, Bounds)> {
     let mut by_slot: Vec<Option<Bounds>> = Vec::new();
     for (p, (j, w)) in prim
@@ -86,29 +86,37 @@ pub fn joint_bounds(prim: &Primitive) -> Vec<(usize, Bounds)> {
         .collect()
 }
 
-/// The world box holding every vertex of a skinned primitive posed by `world` (morphs
-/// aside): linear blend skinning keeps a vertex within the hull of where its joints move it,
-/// so within the union of its joints' boxes, each moved by its joint. Also the largest scale
-/// of those joints' matrices (world units per bind-space unit).
-pub fn posed_bounds(
+/// Each joint's box of a skinned primitive ([`joint_bounds`]) moved by its joint as posed by
+/// `world`, by slot, and the largest scale of those joints' matrices (world units per
+/// bind-space unit).
+pub fn posed_joint_bounds(
     skin: &Skin,
     joint_bounds: &[(usize, Bounds)],
     world: &[Mat4],
-) -> Option<(Bounds, f32)> {
+) -> (Vec<(usize, Bounds)>, f32) {
     let mut scale = 0.0f32;
-    let moved = joint_bounds.iter().filter_map(|&(slot, b)| {
-        let m = world[*skin.joints.get(slot)?] * *skin.inverse_bind_matrices.get(slot)?;
-        scale = scale.max(
-            m.x_axis
-                .truncate()
-                .length()
-                .max(m.y_axis.truncate().length())
-                .max(m.z_axis.truncate().length()),
-        );
-        Some(b.transformed(m))
-    });
-    let bounds = Bounds::of(moved.flat_map(|b| [b.min, b.max]))?;
-    Some((bounds, scale))
+    let moved = joint_bounds
+        .iter()
+        .filter_map(|&(slot, b)| {
+            let m = world[*skin.joints.get(slot)?] * *skin.inverse_bind_matrices.get(slot)?;
+            scale = scale.max(
+                m.x_axis
+                    .truncate()
+                    .length()
+                    .max(m.y_axis.truncate().length())
+                    .max(m.z_axis.truncate().length()),
+            );
+            Some((slot, b.transformed(m)))
+        })
+        .collect();
+    (moved, scale)
+}
+
+/// The world box holding every vertex of a skinned primitive posed as [`posed_joint_bounds`]
+/// moves its joints' boxes (morphs aside): linear blend skinning keeps a vertex within the
+/// hull of where its joints move it, so within the union of its joints' moved boxes.
+pub fn union(boxes: &[(usize, Bounds)]) -> Option<Bounds> {
+    Bounds::of(boxes.iter().flat_map(|(_, b)| [b.min, b.max]))
 }
 
 /// World positions of one primitive's vertices (CPU linear blend skinning), from the given

@@ -69,30 +69,36 @@ fn check(name: &str, avatar: &Avatar) -> [usize; 3] {
                         .all(|&i| (i as usize) < prim.positions.len())
                 );
                 assert!(
-                    level.error >= last_error,
+                    level.error.whole >= last_error,
                     "{name}: errors grow with the level"
                 );
                 // The level's error is the grid search's farthest vertex: no measured vertex is
                 // farther, and where all are measured it is the farthest one.
                 let (measured, all) = measured_deviation(&prim.positions, &prim.indices, level);
                 assert!(
-                    measured <= level.error + 1e-6,
+                    measured <= level.error.whole + 1e-6,
                     "{name}: {measured} > {}",
-                    level.error
+                    level.error.whole
                 );
+                // By joint: no joint's error exceeds the whole, and a skinned primitive's
+                // farthest vertex sets the error of a joint that moves it.
+                assert!(level.error.by_joint.iter().all(|&e| e <= level.error.whole));
+                if !prim.joints.is_empty() {
+                    let top = level.error.by_joint.iter().copied().fold(0.0, f32::max);
+                    assert_eq!(top, level.error.whole, "{name}: by-joint errors");
+                }
                 if all {
                     assert!(
-                        level.error - measured <= 1e-6,
+                        level.error.whole - measured <= 1e-6,
                         "{name}: {} > {measured}",
-                        level.error
+                        level.error.whole
                     );
                 }
                 last = level.indices.len();
-                last_error = level.error;
+                last_error = level.error.whole;
             }
-            let errors: Vec<f32> = levels.iter().map(|l| l.error).collect();
             let triangles_at = |pixels_per_unit: f32| {
-                lod::choose(&errors, pixels_per_unit)
+                lod::choose(levels.iter().map(|l| &l.error), pixels_per_unit, &[])
                     .map_or(prim.indices.len(), |i| levels[i].indices.len())
                     / 3
             };
@@ -143,7 +149,7 @@ fn levels_of_real_avatars() {
 #[test]
 fn posed_bounds_hold_every_skinned_vertex() {
     use kamen_avatar::skeleton::{
-        Bounds, joint_bounds, posed_bounds, skin_positions, world_matrices,
+        Bounds, joint_bounds, posed_joint_bounds, skin_positions, union, world_matrices,
     };
     use kamen_avatar::{Face, Pose, Rig};
     let kamen =
@@ -170,7 +176,8 @@ fn posed_bounds_hold_every_skinned_vertex() {
                 let mesh = &avatar.meshes[avatar.nodes[n].mesh.unwrap()];
                 for (p, prim) in mesh.primitives.iter().enumerate() {
                     let skinned = skin_positions(&avatar, n, p, &prim.positions, &world);
-                    let (boxed, scale) = posed_bounds(skin, &joint_bounds(prim), &world).unwrap();
+                    let (moved, scale) = posed_joint_bounds(skin, &joint_bounds(prim), &world);
+                    let boxed = union(&moved).unwrap();
                     assert!(scale > 0.0);
                     let slack = 1e-4 * boxed.size().max_element();
                     let outside = skinned
@@ -178,6 +185,26 @@ fn posed_bounds_hold_every_skinned_vertex() {
                         .filter(|v| boxed.distance_to(**v) > slack)
                         .count();
                     assert_eq!(outside, 0, "{}: vertices outside {boxed:?}", path.display());
+                    // And no vertex is nearer a camera than the nearest of its joints' boxes
+                    // (what choosing a level by joint relies on).
+                    let middle = boxed.center();
+                    for eye in [
+                        middle + Vec3::new(0.0, 0.2, 0.6),
+                        middle + Vec3::new(0.5, -0.5, 0.3),
+                    ] {
+                        let by_slot: HashMap<usize, Bounds> = moved.iter().copied().collect();
+                        for (v, (j, w)) in prim.joints.iter().zip(prim.weights.iter()).enumerate() {
+                            let nearest_box = (0..4)
+                                .filter(|&k| w[k] > 0.0)
+                                .map(|k| by_slot[&(j[k] as usize)].distance_to(eye))
+                                .fold(f32::INFINITY, f32::min);
+                            assert!(
+                                skinned[v].distance(eye) + slack >= nearest_box,
+                                "{}: vertex {v} nearer than its joints' boxes",
+                                path.display()
+                            );
+                        }
+                    }
                     checked += 1;
                 }
             }
