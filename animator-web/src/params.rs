@@ -176,6 +176,8 @@ pub struct PageParams {
     pub load_budget_bytes: u64,
     /// `?vrm=0` draws VRMs as plain glTF (no MToon, no spring bones): for comparisons.
     pub vrm_rendering: bool,
+    /// `?lod=0` draws every triangle (no levels of detail): for comparisons.
+    pub levels_of_detail: bool,
     /// Problems with the parameters, shown on the page.
     pub errors: Vec<String>,
 }
@@ -327,6 +329,7 @@ pub fn parse(pairs: &[(String, String)]) -> PageParams {
         antialias: flag("antialias"),
         load_budget_bytes,
         vrm_rendering: flag("vrm").unwrap_or(true),
+        levels_of_detail: flag("lod").unwrap_or(true),
         errors,
     }
 }
@@ -365,6 +368,8 @@ mod tests {
         assert!(p(&[]).vrm_rendering);
         assert!(!p(&[("vrm", "0")]).vrm_rendering);
         assert!(p(&[("vrm", "1")]).vrm_rendering);
+        assert!(p(&[]).levels_of_detail);
+        assert!(!p(&[("lod", "0")]).levels_of_detail);
     }
 
     #[test]

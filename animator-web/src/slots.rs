@@ -226,8 +226,15 @@ impl App {
     }
 
     /// Once every avatar has been drawn, asks the loader workers for the levels of detail
-    /// (they are built after, not beside, the first frame's uploads and shader compiles).
+    /// (they are built after, not beside, the first frame's uploads and shader compiles), or,
+    /// with `?lod=0`, lets the workers go.
     pub(crate) fn request_levels(&mut self) {
+        if !self.params.levels_of_detail {
+            self.slots
+                .iter_mut()
+                .for_each(|s| drop(s.pending_levels.take()));
+            return;
+        }
         if self.stats.first_frame_ms.is_none() {
             return;
         }

@@ -8,8 +8,8 @@ import path from 'node:path';
 import { after, before, test } from 'node:test';
 
 import {
-  ROOT, checkBuilt, hook, launchBrowser, openAnimator, removeDir, settle, snapshot, startRelay,
-  tempDir, waitHook,
+  ROOT, canvasPixels, checkBuilt, differingPixels, hook, launchBrowser, openAnimator, removeDir,
+  settle, snapshot, startRelay, tempDir, waitHook,
 } from './lib.mjs';
 
 const SHOTS = path.join(ROOT, 'docs/screenshots');
@@ -72,6 +72,22 @@ test('1, 2, 4 and 8 avatars: every head whole, in its own cell', async () => {
           const [drawn, full] = (await hook(page)).triangles;
           assert.ok(drawn < 0.9 * full, `8 avatars draw ${drawn} of their ${full} triangles`);
           await page.screenshot({ path: path.join(SHOTS, 'eight-avatars.png') });
+          // And they look the same as every triangle drawn (`?lod=0`): within a pixel, only
+          // edge pixels may change.
+          const withLevels = await canvasPixels(page);
+          const allPage = await openAnimator(browser, relay,
+            `avatar=${list}&gui=0&${BG}&channel=layout${n}&lod=0`,
+            { viewport: { width: 1280, height: 720 }, timeout: 180000 });
+          try {
+            await settle(allPage, 3);
+            assert.equal((await hook(allPage)).triangles[0], full);
+            const differing = differingPixels(withLevels, await canvasPixels(allPage));
+            const share = differing / (withLevels.width * withLevels.height);
+            console.log(`# 8 avatars: ${drawn} of ${full} triangles drawn; ${differing} pixels (${(100 * share).toFixed(3)} %) differ from every triangle drawn`);
+            assert.ok(share < 0.005, `levels of detail change ${differing} pixels`);
+          } finally {
+            await allPage.close();
+          }
         }
       } finally {
         await page.close();

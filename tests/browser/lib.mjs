@@ -279,6 +279,29 @@ export async function snapshot(page, name, rect) {
   }, { name, rect });
 }
 
+/** The whole canvas as drawn, `{ width, height, data }` with RGBA rows, read through kamenCapture. */
+export async function canvasPixels(page) {
+  const frame = await page.evaluate(async () => {
+    const { width, height, data } = await window.kamenCapture();
+    let bytes = '';
+    for (let i = 0; i < data.length; i += 0x8000) bytes += String.fromCharCode(...data.subarray(i, i + 0x8000));
+    return { width, height, data: btoa(bytes) };
+  });
+  return { ...frame, data: Buffer.from(frame.data, 'base64') };
+}
+
+/** Pixels of two equally sized frames that differ by more than 24 in any channel. */
+export function differingPixels(a, b) {
+  if (a.width !== b.width || a.height !== b.height) throw new Error('frames differ in size');
+  let n = 0;
+  for (let i = 0; i < a.data.length; i += 4) {
+    for (let c = 0; c < 4; c += 1) {
+      if (Math.abs(a.data[i + c] - b.data[i + c]) > 24) { n += 1; break; }
+    }
+  }
+  return n;
+}
+
 /** Fraction of pixels that changed by more than 24 (any channel) between two snapshots. */
 export async function changed(page, a, b) {
   return page.evaluate(({ a, b }) => {
