@@ -609,7 +609,7 @@ impl GpuAvatar {
         Placed {
             bounds: d.bounds.transformed(world),
             joints: Vec::new(),
-            scale: world.to_scale_rotation_translation().0.max_element(),
+            scale: skeleton::max_scale(world),
         }
     }
 
@@ -705,11 +705,6 @@ impl GpuAvatar {
 
     /// Radius of the head after placement.
     pub fn head_radius(&self) -> f32 {
-        let scale = self
-            .placement
-            .to_scale_rotation_translation()
-            .0
-            .max_element();
-        self.rest_head.size().max_element() * 0.5 * scale
+        self.rest_head.size().max_element() * 0.5 * skeleton::max_scale(self.placement)
     }
 }

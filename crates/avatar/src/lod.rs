@@ -13,6 +13,7 @@ use meshoptimizer_rs::{
 use serde::{Deserialize, Serialize};
 
 use crate::model::Avatar;
+use crate::skeleton::Bounds;
 
 /// One coarser set of triangles over a primitive's vertices.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -178,10 +179,11 @@ impl Grid {
             .chunks_exact(3)
             .map(|t| [0, 1, 2].map(|k| positions[t[k] as usize]))
             .collect();
-        let (min, max) = triangles.iter().flatten().fold(
-            (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)),
-            |(lo, hi), p| (lo.min(*p), hi.max(*p)),
-        );
+        let Bounds { min, max } =
+            Bounds::of(triangles.iter().flatten().copied()).unwrap_or(Bounds {
+                min: Vec3::ZERO,
+                max: Vec3::ZERO,
+            });
         // About as many cells on the surface as triangles: a cell the size of an average
         // triangle's edge.
         let mean_edge = triangles

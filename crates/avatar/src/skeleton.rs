@@ -72,11 +72,8 @@ pub fn joint_bounds(prim: &Primitive) -> Vec<(usize, Bounds)> {
             if by_slot.len() <= slot {
                 by_slot.resize(slot + 1, None);
             }
-            let b = by_slot[slot].get_or_insert(Bounds { min: *p, max: *p });
-            *b = Bounds {
-                min: b.min.min(*p),
-                max: b.max.max(*p),
-            };
+            let b = &mut by_slot[slot];
+            *b = Some(b.map_or(Bounds { min: *p, max: *p }, |b| b.including(*p)));
         }
     }
     by_slot
@@ -99,17 +96,20 @@ pub fn posed_joint_bounds(
         .iter()
         .filter_map(|&(slot, b)| {
             let m = world[*skin.joints.get(slot)?] * *skin.inverse_bind_matrices.get(slot)?;
-            scale = scale.max(
-                m.x_axis
-                    .truncate()
-                    .length()
-                    .max(m.y_axis.truncate().length())
-                    .max(m.z_axis.truncate().length()),
-            );
+            scale = scale.max(max_scale(m));
             Some((slot, b.transformed(m)))
         })
         .collect();
     (moved, scale)
+}
+
+/// The largest scale `m` applies along any of its axes (mirroring aside).
+pub fn max_scale(m: Mat4) -> f32 {
+    m.x_axis
+        .truncate()
+        .length()
+        .max(m.y_axis.truncate().length())
+        .max(m.z_axis.truncate().length())
 }
 
 /// The world box holding every vertex of a skinned primitive posed as [`posed_joint_bounds`]
@@ -163,17 +163,17 @@ pub struct Bounds {
 
 impl Bounds {
     pub fn of(points: impl Iterator<Item = Vec3>) -> Option<Bounds> {
-        let mut b: Option<Bounds> = None;
-        for p in points {
-            b = Some(match b {
-                None => Bounds { min: p, max: p },
-                Some(b) => Bounds {
-                    min: b.min.min(p),
-                    max: b.max.max(p),
-                },
-            });
+        points.fold(None, |b: Option<Bounds>, p| {
+            Some(b.map_or(Bounds { min: p, max: p }, |b| b.including(p)))
+        })
+    }
+
+    /// This box grown to hold `p`.
+    pub fn including(self, p: Vec3) -> Bounds {
+        Bounds {
+            min: self.min.min(p),
+            max: self.max.max(p),
         }
-        b
     }
 
     pub fn center(&self) -> Vec3 {
