@@ -7,14 +7,16 @@
 // (SwiftShader shades in the GPU process). Only the page being measured is open: each round
 // opens it afresh and closes it (headless Chromium keeps every tab visible and drawing, and even
 // frozen through CDP, a three.js page left open cut kamen's frame rate on SwiftShader to a
-// third). Then the time from navigation to the first drawn frame of kamen.glb in each page
-// (fresh pages, alternated), and kamen with 1, 2, 4 and 8 avatars (kamen.glb and the VALID
+// third). Frames are paced by the display's 60 Hz, as a viewer's are (`--uncapped`: as fast as
+// each page goes, no frame limit or vsync — another scheduling, which favours pages that queue
+// frames ahead). Then the time from navigation to the first drawn frame of kamen.glb in each
+// page (fresh pages, alternated), and kamen with 1, 2, 4 and 8 avatars (kamen.glb and the VALID
 // avatars): frame time and coverage against one avatar's. Prints JSON lines; exits 1 when kamen
 // is slower than three.js on any avatar, starts later, or 8 avatars take more than twice one
 // avatar's frame time per covered pixel.
 //
 //   node bench/animator_vs_three.mjs [--seconds 5] [--rounds 3] [--only AVATAR]
-//       [--sections avatars,first,many]
+//       [--sections avatars,first,many] [--uncapped]
 // Needs scripts/build-web.sh and cargo build --release -p kamen-relay.
 
 import { createReadStream, existsSync, readFileSync, readdirSync, statSync, writeFileSync } from 'node:fs';
@@ -34,6 +36,7 @@ const { values: opts } = parseArgs({
     rounds: { type: 'string', default: '3' },
     only: { type: 'string' },
     sections: { type: 'string', default: 'avatars,first,many' },
+    uncapped: { type: 'boolean', default: false },
   },
 });
 const SECONDS = Number(opts.seconds);
@@ -271,14 +274,14 @@ async function manyAvatars(browser, relay) {
 }
 
 const median = (xs) => [...xs].sort((a, b) => a - b)[Math.floor(xs.length / 2)];
-const emit = (o) => console.log(JSON.stringify({ rev: gitRevision(), ...o }));
+const emit = (o) => console.log(JSON.stringify({ rev: gitRevision(), paced: opts.uncapped ? 'uncapped' : 'display', ...o }));
 
 const server = await referenceServer();
 // The three.js page, on the reference server's origin, subscribes to the relay too.
 const relay = await startRelay({
   configsDir: tempDir('kamen-vs-three-configs-'), args: ['--avatars', extra, '--allow-origin', server.url],
 });
-const { browser, close, profile } = await launchBrowser();
+const { browser, close, profile } = await launchBrowser({ uncapped: opts.uncapped });
 let failed = false;
 try {
   const sections = opts.sections.split(',');

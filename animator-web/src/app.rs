@@ -24,6 +24,9 @@ use crate::stats::Stats;
 
 pub struct App {
     pub(crate) context: Context,
+    /// kamen's own programs and the GL state its draws set.
+    pub(crate) draw_cache: crate::gl::DrawCache,
+    pub(crate) frame_gate: crate::gl::FrameGate,
     pub(crate) canvas: HtmlCanvasElement,
     pub(crate) renderer: String,
     /// Whether the canvas is multisampled.
@@ -186,6 +189,8 @@ impl App {
             panel_open: !dom::is_narrow_or_touch(),
             channel_edit: params.channel.clone(),
             page_errors: params.errors.clone(),
+            draw_cache: crate::gl::DrawCache::new(&context),
+            frame_gate: crate::gl::FrameGate::new(&context),
             context,
             canvas,
             renderer,
@@ -219,8 +224,12 @@ impl App {
         Ok(app)
     }
 
-    /// One animation frame.
+    /// One animation frame (skipped while the GPU still draws the last one: see
+    /// [`crate::gl::FrameGate`]).
     pub fn frame(&mut self) {
+        if self.frame_gate.busy() {
+            return;
+        }
         let start = dom::now_ms();
         self.stats.frame_started(start, start - self.last_frame_ms);
         self.last_frame_ms = start;
@@ -248,6 +257,7 @@ impl App {
         self.stats.stages.panel.add(panel_end - update_end);
 
         self.stats.triangles = self.render();
+        self.frame_gate.submitted();
         let drawn = self.slots.iter().any(|s| s.avatar.is_some());
         if drawn && self.stats.first_frame_ms.is_none() && self.slots.iter().all(|s| !s.loading) {
             self.stats.first_frame_ms = Some(dom::now_ms());
@@ -437,9 +447,12 @@ impl App {
         screen.clear(ClearState::color_and_depth(0.0, 0.0, 0.0, 0.0, 1.0));
         let avatars = self.slots.iter().filter_map(|s| s.avatar.as_ref());
         let mut triangles = crate::stats::Triangles::default();
+        // three-d's clear (and last frame's egui) set state behind kamen's draws.
+        self.draw_cache.state.forget();
         let _ = screen.write::<RendererError>(|| {
             for (a, shot) in avatars.zip(&self.shots) {
-                triangles += a.render(&self.camera(shot), &lights, &scene_lights);
+                let camera = self.camera(shot);
+                triangles += a.render(&self.draw_cache, &camera, &lights, &scene_lights);
             }
             Ok(())
         });

@@ -1,269 +1,21 @@
-//! GPU side of an avatar: a three-d `Geometry` that skins in its vertex shader (joint matrices
-//! in a float texture) over CPU-morphed vertices, drawn with the avatar's materials.
+//! GPU side of an avatar: its primitives (see [`crate::geometry`]) posed each frame, their
+//! levels of detail chosen, drawn with the avatar's materials.
 
-use std::cell::{Cell, RefCell};
+use std::cell::RefCell;
 use std::rc::Rc;
 
 use glam::{Mat4 as GMat4, Vec3 as GVec3};
-use kamen_avatar::lod::LevelError;
 use kamen_avatar::skeleton::{self, Bounds};
 use kamen_avatar::spring::SpringState;
 use kamen_avatar::{Avatar, Morpher, Pose, Rig, Timeline, world_matrices};
 use three_d::*;
 
+use crate::geometry::{SkinTexture, SkinnedGeometry};
+use crate::gl::DrawCache;
 use crate::joints::JointTexture;
 use crate::mtoon::{MToonSurface, MToonTextures, Outlined, SceneLights};
 use crate::stats::Triangles;
 use crate::surface::Surface;
-
-fn v3(v: GVec3) -> Vec3 {
-    vec3(v.x, v.y, v.z)
-}
-
-fn m4(m: GMat4) -> Mat4 {
-    Mat4::from(m.to_cols_array_2d())
-}
-
-/// Writes `values` into `buffer` from vertex `start` on. three-d 0.19's `fill_subset` hands
-/// its offset to WebGL's `bufferSubData` unchanged, as bytes (its doc says elements): the byte
-/// offset is given. (The buffer's count it keeps then grows past the truth; only `draw_arrays`
-/// would read it, and kamen draws with indices.)
-fn upload_range(buffer: &mut VertexBuffer<Vec3>, start: usize, values: &[GVec3]) {
-    let values: Vec<Vec3> = values.iter().map(|v| v3(*v)).collect();
-    let byte_offset = start * std::mem::size_of::<Vec3>();
-    buffer.fill_subset(byte_offset as u32, &values);
-}
-
-/// Joint matrices of one skin, on the GPU once per frame, shared by every primitive it deforms.
-struct SkinTexture {
-    texture: Texture2D,
-    layout: JointTexture,
-    texels: Vec<[f32; 4]>,
-}
-
-impl SkinTexture {
-    fn new(context: &Context, layout: JointTexture) -> Self {
-        SkinTexture {
-            texture: Texture2D::new_empty::<[f32; 4]>(
-                context,
-                layout.width,
-                layout.height,
-                Interpolation::Nearest,
-                Interpolation::Nearest,
-                None,
-                Wrapping::ClampToEdge,
-                Wrapping::ClampToEdge,
-            ),
-            layout,
-            texels: vec![[0.0; 4]; (layout.width * layout.height) as usize],
-        }
-    }
-
-    fn upload(&mut self, joints: impl Iterator<Item = GMat4>) {
-        let (width, height) = (self.layout.width as usize, self.layout.height as usize);
-        // three-d flips rows on upload: each row is written where it lands upside down.
-        for (j, m) in joints.enumerate() {
-            for c in 0..4 {
-                let t = self.layout.texel(j, c);
-                let (row, column) = (t / width, t % width);
-                self.texels[(height - 1 - row) * width + column] = m.col(c).to_array();
-            }
-        }
-        self.texture.fill(&self.texels);
-    }
-}
-
-/// Linear blend skinning over CPU-morphed positions and normals.
-pub struct SkinnedGeometry {
-    context: Context,
-    positions: VertexBuffer<Vec3>,
-    normals: VertexBuffer<Vec3>,
-    uvs: VertexBuffer<Vec2>,
-    indices: ElementBuffer<u32>,
-    /// Coarser triangles over the same vertices and their errors in the mesh's units (see
-    /// `kamen_avatar::lod`; none until the loader worker has sent them), and the one chosen
-    /// for this frame's draw.
-    levels: Vec<(ElementBuffer<u32>, LevelError)>,
-    level: Cell<Option<usize>>,
-    skin: Option<SkinBuffers>,
-    /// World matrix of unskinned primitives (skinned ones are placed by their joints), and the
-    /// matrix for its normals.
-    model: Mat4,
-    normal_matrix: Mat3,
-}
-
-struct SkinBuffers {
-    joints: VertexBuffer<Vec4>,
-    weights: VertexBuffer<Vec4>,
-    texture: Rc<RefCell<SkinTexture>>,
-}
-
-impl SkinnedGeometry {
-    fn new(
-        context: &Context,
-        prim: &kamen_avatar::model::Primitive,
-        skin: Option<Rc<RefCell<SkinTexture>>>,
-    ) -> Self {
-        let positions: Vec<Vec3> = prim.positions.iter().map(|p| v3(*p)).collect();
-        let normals: Vec<Vec3> = prim.normals.iter().map(|n| v3(*n)).collect();
-        let uvs: Vec<Vec2> = match &prim.uvs {
-            Some(uvs) => uvs.iter().map(|[u, v]| vec2(*u, 1.0 - *v)).collect(),
-            None => vec![vec2(0.0, 0.0); positions.len()],
-        };
-        let skin = skin.filter(|_| !prim.joints.is_empty()).map(|texture| {
-            let joints: Vec<Vec4> = prim
-                .joints
-                .iter()
-                .map(|j| vec4(j[0] as f32, j[1] as f32, j[2] as f32, j[3] as f32))
-                .collect();
-            let weights: Vec<Vec4> = prim
-                .weights
-                .iter()
-                .map(|w| vec4(w[0], w[1], w[2], w[3]))
-                .collect();
-            SkinBuffers {
-                joints: VertexBuffer::new_with_data(context, &joints),
-                weights: VertexBuffer::new_with_data(context, &weights),
-                texture,
-            }
-        });
-        SkinnedGeometry {
-            context: context.clone(),
-            positions: VertexBuffer::new_with_data(context, &positions),
-            normals: VertexBuffer::new_with_data(context, &normals),
-            uvs: VertexBuffer::new_with_data(context, &uvs),
-            indices: ElementBuffer::new_with_data(context, &prim.indices),
-            levels: Vec::new(),
-            level: Cell::new(None),
-            skin,
-            model: Mat4::identity(),
-            normal_matrix: Mat3::identity(),
-        }
-    }
-
-    fn set_model(&mut self, world: GMat4) {
-        self.model = m4(world);
-        let n = glam::Mat3::from_mat4(world).inverse().transpose();
-        self.normal_matrix = Mat3::from(n.to_cols_array_2d());
-    }
-
-    fn set_levels(&mut self, levels: &[kamen_avatar::lod::Level]) {
-        self.levels = levels
-            .iter()
-            .map(|l| {
-                (
-                    ElementBuffer::new_with_data(&self.context, &l.indices),
-                    l.error.clone(),
-                )
-            })
-            .collect();
-    }
-
-    /// Draws the coarsest level that strays under a pixel where the primitive is drawn (see
-    /// [`Placed`]); returns the triangles it will draw and its full count.
-    fn choose_level(&self, (whole, by_joint): (f32, Vec<f32>)) -> Triangles {
-        let level = kamen_avatar::lod::choose(self.levels.iter().map(|(_, e)| e), whole, &by_joint);
-        self.level.set(level);
-        let count = |b: &ElementBuffer<u32>| b.count() as usize / 3;
-        Triangles {
-            drawn: level.map_or(count(&self.indices), |i| count(&self.levels[i].0)),
-            full: count(&self.indices),
-        }
-    }
-
-    /// Uploads the morphed vertices in `range` (only those changed since the last upload).
-    fn set_morphed(&mut self, morpher: &Morpher, range: std::ops::Range<usize>) {
-        upload_range(
-            &mut self.positions,
-            range.start,
-            &morpher.positions[range.clone()],
-        );
-        upload_range(&mut self.normals, range.start, &morpher.normals[range]);
-    }
-}
-
-impl Geometry for SkinnedGeometry {
-    fn draw(&self, viewer: &dyn Viewer, program: &Program, render_states: RenderStates) {
-        program.use_uniform("viewProjection", viewer.projection() * viewer.view());
-        program.use_vertex_attribute("position", &self.positions);
-        if program.requires_attribute("normal") {
-            program.use_vertex_attribute("normal", &self.normals);
-        }
-        if program.requires_attribute("uv_coordinates") {
-            program.use_vertex_attribute("uv_coordinates", &self.uvs);
-        }
-        match &self.skin {
-            Some(skin) => {
-                let texture = skin.texture.borrow();
-                program.use_vertex_attribute("joint_indices", &skin.joints);
-                program.use_vertex_attribute("joint_weights", &skin.weights);
-                program.use_texture("jointTexture", &texture.texture);
-                program.use_uniform("jointsPerRow", texture.layout.joints_per_row as i32);
-            }
-            None => {
-                program.use_uniform("modelMatrix", self.model);
-                program.use_uniform("normalMatrix", self.normal_matrix);
-            }
-        }
-        let indices = match self.level.get().and_then(|i| self.levels.get(i)) {
-            Some((level, _)) => level,
-            None => &self.indices,
-        };
-        program.draw_elements(render_states, viewer.viewport(), indices);
-    }
-
-    fn vertex_shader_source(&self) -> String {
-        let skin = if self.skin.is_some() {
-            "#define USE_SKIN\n"
-        } else {
-            ""
-        };
-        format!("{skin}{}", include_str!("shaders/skinned.vert"))
-    }
-
-    fn id(&self) -> GeometryId {
-        // In the range three-d leaves to applications.
-        GeometryId(0x4b00 | self.skin.is_some() as u16)
-    }
-
-    fn render_with_material(
-        &self,
-        material: &dyn Material,
-        viewer: &dyn Viewer,
-        lights: &[&dyn Light],
-    ) {
-        if let Err(e) = render_with_material(&self.context, viewer, self, material, lights) {
-            panic!("{e}");
-        }
-    }
-
-    fn render_with_effect(
-        &self,
-        material: &dyn Effect,
-        viewer: &dyn Viewer,
-        lights: &[&dyn Light],
-        color_texture: Option<ColorTexture>,
-        depth_texture: Option<DepthTexture>,
-    ) {
-        let result = render_with_effect(
-            &self.context,
-            viewer,
-            self,
-            material,
-            lights,
-            color_texture,
-            depth_texture,
-        );
-        if let Err(e) = result {
-            panic!("{e}");
-        }
-    }
-
-    fn aabb(&self) -> AxisAlignedBoundingBox {
-        // Skinned vertices go where the bones take them: never frustum-culled.
-        AxisAlignedBoundingBox::INFINITE
-    }
-}
 
 struct Draw {
     node: usize,
@@ -317,6 +69,34 @@ impl Placed {
     }
 }
 
+/// Draws `draw` with kamen's program for its surface (made the first time it is needed).
+fn draw_plain(
+    cache: &DrawCache,
+    draw: &Draw,
+    surface: &Surface,
+    camera: &Camera,
+    lights: &[&dyn Light],
+    scene: &SceneLights,
+    view_projection: &[f32; 16],
+) {
+    let key = (draw.geometry.variant(), surface.kind());
+    let program = cache.program(key, || {
+        (
+            draw.geometry.vertex_shader_source(),
+            surface.material().fragment_shader_source(lights),
+            format!("material {} ({:#x})", draw.material, surface.kind()),
+        )
+    });
+    // A shader that does not build is a bug (see `geometry::render_or_panic`).
+    let program = program.unwrap_or_else(|e| panic!("{e}"));
+    cache.state.use_program(&program);
+    cache
+        .state
+        .set_states(camera.viewport(), surface.material().render_states());
+    surface.use_uniforms(&program, &cache.state, camera, scene);
+    draw.geometry.draw(&cache.state, &program, view_projection);
+}
+
 /// An avatar on the GPU with its mapping, pose and jitter buffer.
 pub struct GpuAvatar {
     pub avatar: Avatar,
@@ -354,12 +134,14 @@ impl GpuAvatar {
         // SAFETY: a plain query of the current WebGL2 context.
         let max_texture_size =
             unsafe { context.get_parameter_i32(context::MAX_TEXTURE_SIZE) }.max(1) as u32;
+        let placeholder =
+            Texture2DRef::from_texture(Texture2D::new(context, &CpuTexture::default()));
         let materials: Vec<Surface> = avatar
             .materials
             .iter()
-            .map(|m| Surface::new(context, m, &avatar.images))
-            .collect();
-        let fallback_material = Surface::fallback(context);
+            .map(|m| Surface::new(context, m, &avatar.images, &placeholder))
+            .collect::<Result<_, _>>()?;
+        let fallback_material = Surface::fallback(context, &placeholder);
         let mut mtoon_textures = MToonTextures::new(context);
         let mtoon: Vec<Option<MToonSurface>> = avatar
             .materials
@@ -382,7 +164,7 @@ impl GpuAvatar {
                             avatar.skins[s].joints.len(),
                             max_texture_size,
                         )?;
-                        let texture = Rc::new(RefCell::new(SkinTexture::new(context, layout)));
+                        let texture = Rc::new(RefCell::new(SkinTexture::new(context, layout)?));
                         skins[s] = Some(texture.clone());
                         texture
                     }
@@ -394,7 +176,7 @@ impl GpuAvatar {
                     node,
                     mesh,
                     primitive: pi,
-                    geometry: SkinnedGeometry::new(context, prim, skin.clone()),
+                    geometry: SkinnedGeometry::new(context, prim, skin.clone())?,
                     material: prim.material.unwrap_or(usize::MAX),
                     morpher: (!prim.targets.is_empty()).then(|| Morpher::new(prim)),
                     opaque: true,
@@ -536,12 +318,22 @@ impl GpuAvatar {
     }
 
     /// Draws the avatar through `camera`; returns the triangles drawn (each draw once).
-    pub fn render(&self, camera: &Camera, lights: &[&dyn Light], scene: &SceneLights) -> Triangles {
+    /// `lights` are the page's, the ambient one first, and `scene` the same as MToon takes them.
+    pub fn render(
+        &self,
+        cache: &DrawCache,
+        camera: &Camera,
+        lights: &[&dyn Light],
+        scene: &SceneLights,
+    ) -> Triangles {
         // In the order sorted at creation, but the opaque draws nearest first, as three.js
         // orders them: a software rasterizer (SwiftShader) skips the hidden fragments of later
         // draws by their depth, so a face drawn before the head behind it saves shading.
         // MToon outlines right after their surfaces.
         let placed: Vec<Placed> = self.draws.iter().map(|d| self.placed(d)).collect();
+        let view_projection =
+            GMat4::from_cols_array_2d(&(camera.projection() * camera.view()).into())
+                .to_cols_array();
         let mut triangles = Triangles::default();
         for i in self.draw_order(camera, &placed) {
             let draw = &self.draws[i];
@@ -561,14 +353,23 @@ impl GpuAvatar {
                         };
                         hull.render_with_material(&outline, camera, lights);
                     }
+                    // three-d drew it with its own program, textures and states.
+                    cache.state.forget();
                 }
                 None => {
-                    let material = self
+                    let surface = self
                         .materials
                         .get(draw.material)
                         .unwrap_or(&self.fallback_material);
-                    draw.geometry
-                        .render_with_material(material.material(), camera, lights);
+                    draw_plain(
+                        cache,
+                        draw,
+                        surface,
+                        camera,
+                        lights,
+                        scene,
+                        &view_projection,
+                    );
                 }
             }
         }
@@ -614,12 +415,13 @@ impl GpuAvatar {
     }
 
     /// Attaches the levels of detail the loader worker built.
-    pub fn set_levels(&mut self, levels: &kamen_avatar::lod::AvatarLevels) {
+    pub fn set_levels(&mut self, levels: &kamen_avatar::lod::AvatarLevels) -> Result<(), String> {
         for d in &mut self.draws {
             d.geometry
-                .set_levels(levels.of_primitive(d.mesh, d.primitive));
+                .set_levels(levels.of_primitive(d.mesh, d.primitive))?;
         }
         self.has_levels = true;
+        Ok(())
     }
 
     fn mtoon_of(&self, material: usize) -> Option<&MToonSurface> {

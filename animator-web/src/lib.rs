@@ -14,6 +14,10 @@ mod dom;
 #[cfg(target_arch = "wasm32")]
 mod feeds;
 #[cfg(target_arch = "wasm32")]
+mod geometry;
+#[cfg(target_arch = "wasm32")]
+mod gl;
+#[cfg(target_arch = "wasm32")]
 mod gpu;
 #[cfg(target_arch = "wasm32")]
 mod hook;

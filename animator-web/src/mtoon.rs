@@ -12,6 +12,8 @@ use kamen_avatar::mtoon::{MToon, OutlineWidthMode, TextureRef, Wrap};
 use kamen_avatar::vrm::ColorProperty;
 use three_d::*;
 
+use crate::geometry::renders_through_three_d;
+
 /// The scene's lights as MToon reads them: linear colour × intensity, directions towards the
 /// light (world space).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -63,38 +65,7 @@ impl<G: Geometry> Geometry for Outlined<'_, G> {
         GeometryId(self.geometry.id().0 | 0x0002)
     }
 
-    fn render_with_material(
-        &self,
-        material: &dyn Material,
-        viewer: &dyn Viewer,
-        lights: &[&dyn Light],
-    ) {
-        if let Err(e) = render_with_material(self.context, viewer, self, material, lights) {
-            panic!("{e}");
-        }
-    }
-
-    fn render_with_effect(
-        &self,
-        material: &dyn Effect,
-        viewer: &dyn Viewer,
-        lights: &[&dyn Light],
-        color_texture: Option<ColorTexture>,
-        depth_texture: Option<DepthTexture>,
-    ) {
-        let result = render_with_effect(
-            self.context,
-            viewer,
-            self,
-            material,
-            lights,
-            color_texture,
-            depth_texture,
-        );
-        if let Err(e) = result {
-            panic!("{e}");
-        }
-    }
+    renders_through_three_d!();
 
     fn aabb(&self) -> AxisAlignedBoundingBox {
         AxisAlignedBoundingBox::INFINITE

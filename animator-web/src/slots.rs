@@ -188,8 +188,10 @@ impl App {
             let result = match load.arrival {
                 Arrival::Avatar(result) => *result,
                 Arrival::Levels(levels) => {
-                    if let Some(avatar) = &mut slot.avatar {
-                        avatar.set_levels(&levels);
+                    if let Some(avatar) = &mut slot.avatar
+                        && let Err(e) = avatar.set_levels(&levels)
+                    {
+                        slot.error = Some(format!("levels of detail: {e}"));
                     }
                     continue;
                 }

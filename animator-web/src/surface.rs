@@ -7,14 +7,41 @@
 use kamen_avatar::model::{AlphaMode, Image, Material as AvatarMaterial};
 use three_d::*;
 
+use crate::gl::{GlProgram, GlState, GlTexture, Value};
+use crate::mtoon::SceneLights;
+
 /// A material and whether it is drawn after the opaque ones (blended).
 pub struct Surface {
+    /// three-d's material: its shader text, id and render states (its base colour texture is
+    /// a shared placeholder, there only so that three-d writes the textured variant).
     material: Box<dyn Material>,
     pub transparent: bool,
+    /// The values three-d's material would send, for kamen's program.
+    shading: Shading,
+    texture: Option<(GlTexture, [f32; 9])>,
+    cutoff: Option<f32>,
+}
+
+enum Shading {
+    Physical {
+        albedo: [f32; 4],
+        metallic: f32,
+        roughness: f32,
+        emissive: [f32; 4],
+    },
+    Unlit {
+        color: [f32; 4],
+    },
 }
 
 impl Surface {
-    pub fn new(context: &Context, m: &AvatarMaterial, images: &[Image]) -> Surface {
+    /// `placeholder` is any texture (see [`Surface::material`]).
+    pub fn new(
+        context: &Context,
+        m: &AvatarMaterial,
+        images: &[Image],
+        placeholder: &Texture2DRef,
+    ) -> Result<Surface, String> {
         let [r, g, b, a] = m.base_color;
         let cpu = CpuMaterial {
             name: m.name.clone(),
@@ -24,34 +51,40 @@ impl Surface {
                 srgb_u8(b),
                 (a * 255.0).round() as u8,
             ),
-            albedo_texture: m.base_color_image.map(|i| cpu_texture(&images[i])),
             metallic: 0.0,
             roughness: 0.6,
             ..Default::default()
         };
+        let texture = match m.base_color_image.map(|i| &images[i]) {
+            Some(image) => Some((
+                GlTexture::srgba8(context, image.width, image.height, &image.rgba)?,
+                texture_transformation(m).to_cols_array(),
+            )),
+            None => None,
+        };
+        let placeholder = texture.as_ref().map(|_| placeholder.clone());
         let transparent = m.alpha_mode == AlphaMode::Blend;
         let cull = if m.double_sided {
             Cull::None
         } else {
             Cull::Back
         };
-        let transformation = texture_transformation(m);
         let cutoff = (m.alpha_mode == AlphaMode::Mask).then_some(m.alpha_cutoff);
-        let material: Box<dyn Material> = if m.unlit {
+        let (material, shading): (Box<dyn Material>, Shading) = if m.unlit {
             let mut unlit = if transparent {
                 ColorMaterial::new_transparent(context, &cpu)
             } else {
                 ColorMaterial::new_opaque(context, &cpu)
             };
             unlit.render_states.cull = cull;
-            if let Some(t) = &mut unlit.texture {
-                t.transformation = transformation;
-            }
-            Box::new(Cutout {
+            unlit.texture = placeholder;
+            let color = unlit.color.to_linear_srgb().into();
+            let material = Cutout {
                 inner: unlit,
                 cutoff,
                 id: UNLIT_ID,
-            })
+            };
+            (Box::new(material), Shading::Unlit { color })
         } else {
             let mut pbr = if transparent {
                 PhysicalMaterial::new_transparent(context, &cpu)
@@ -60,41 +93,48 @@ impl Surface {
             };
             pbr.render_states.cull = cull;
             pbr.lighting_model = LIGHTING_MODEL;
-            if let Some(t) = &mut pbr.albedo_texture {
-                t.transformation = transformation;
-            }
-            Box::new(Cutout {
+            pbr.albedo_texture = placeholder;
+            let shading = Shading::Physical {
+                albedo: pbr.albedo.to_linear_srgb().into(),
+                metallic: pbr.metallic,
+                roughness: pbr.roughness,
+                emissive: pbr.emissive.to_linear_srgb().into(),
+            };
+            let material = Cutout {
                 inner: pbr,
                 cutoff,
                 id: PHYSICAL_ID,
-            })
+            };
+            (Box::new(material), shading)
         };
-        Surface {
+        Ok(Surface {
             material,
             transparent,
-        }
+            shading,
+            texture,
+            cutoff,
+        })
     }
 
     /// For primitives without a material: light grey PBR.
-    pub fn fallback(context: &Context) -> Surface {
-        let cpu = CpuMaterial {
-            albedo: Srgba::new(200, 200, 200, 255),
-            roughness: 0.6,
-            metallic: 0.0,
-            ..Default::default()
+    pub fn fallback(context: &Context, placeholder: &Texture2DRef) -> Surface {
+        let grey = Srgba::new(200, 200, 200, 255).to_linear_srgb();
+        let material = AvatarMaterial {
+            name: "kamen fallback".into(),
+            base_color: [grey.x, grey.y, grey.z, 1.0],
+            base_color_image: None,
+            base_color_transform: glam::Mat3::IDENTITY,
+            base_color_uv_set: 0,
+            double_sided: true,
+            alpha_mode: AlphaMode::Opaque,
+            alpha_cutoff: 0.5,
+            unlit: false,
+            mtoon: None,
         };
-        let mut pbr = PhysicalMaterial::new_opaque(context, &cpu);
-        pbr.lighting_model = LIGHTING_MODEL;
-        Surface {
-            material: Box::new(Cutout {
-                inner: pbr,
-                cutoff: None,
-                id: PHYSICAL_ID,
-            }),
-            transparent: false,
-        }
+        Surface::new(context, &material, &[], placeholder).expect("a material without textures")
     }
 
+    /// three-d's material, for its shader text, id and render states.
     pub fn material(&self) -> &dyn Material {
         self.material.as_ref()
     }
@@ -103,37 +143,65 @@ impl Surface {
     pub fn kind(&self) -> u16 {
         self.material.id().0
     }
-}
 
-fn cpu_texture(image: &Image) -> CpuTexture {
-    CpuTexture {
-        data: TextureData::RgbaU8(
-            image
-                .rgba
-                .chunks_exact(4)
-                .map(|c| [c[0], c[1], c[2], c[3]])
-                .collect(),
-        ),
-        width: image.width,
-        height: image.height,
-        ..Default::default()
+    /// Gives `program` (in use) what three-d's material and lights would: the camera's
+    /// mappings and position, the lights (`lights.directional[k]` is the page's light k + 1:
+    /// three-d numbers them after the ambient one), the colours and the texture.
+    pub fn use_uniforms(
+        &self,
+        program: &GlProgram,
+        state: &GlState,
+        camera: &Camera,
+        lights: &SceneLights,
+    ) {
+        const COLORS: [&str; 4] = ["color1", "color2", "color3", "color4"];
+        const DIRECTIONS: [&str; 4] = ["direction1", "direction2", "direction3", "direction4"];
+        program.set("ColorMappingType", Value::U32(camera.color_mapping as u32));
+        let sampler = match self.shading {
+            Shading::Physical {
+                albedo,
+                metallic,
+                roughness,
+                emissive,
+            } => {
+                let eye = camera.position();
+                program.set("toneMappingType", Value::U32(camera.tone_mapping as u32));
+                program.set("cameraPosition", Value::Vec3([eye.x, eye.y, eye.z]));
+                program.set("ambientColor", Value::Vec3(lights.ambient));
+                for (k, (towards, color)) in lights.directional.iter().enumerate().take(4) {
+                    program.set(COLORS[k], Value::Vec3(*color));
+                    program.set(DIRECTIONS[k], Value::Vec3((-*towards).to_array()));
+                }
+                program.set("metallic", Value::F32(metallic));
+                program.set("roughness", Value::F32(roughness));
+                program.set("albedo", Value::Vec4(albedo));
+                program.set("emissive", Value::Vec4(emissive));
+                ("albedoTexture", "albedoTexTransform")
+            }
+            Shading::Unlit { color } => {
+                program.set("surfaceColor", Value::Vec4(color));
+                ("tex", "textureTransformation")
+            }
+        };
+        if let Some((texture, transform)) = &self.texture {
+            program.set(sampler.1, Value::Mat3(*transform));
+            state.bind_texture(program.unit(sampler.0), texture.id);
+        }
+        if let Some(cutoff) = self.cutoff {
+            program.set("acut", Value::F32(cutoff));
+        }
     }
 }
 
 /// The base colour texture's transform for the shader's UVs, which are glTF's with v flipped
 /// (`F: (u, v) ↦ (u, 1 − v)`, see `SkinnedGeometry`): F · M · F.
-fn texture_transformation(m: &AvatarMaterial) -> Mat3 {
+fn texture_transformation(m: &AvatarMaterial) -> glam::Mat3 {
     let flip = glam::Mat3::from_cols(
         glam::Vec3::X,
         -glam::Vec3::Y,
         glam::Vec3::new(0.0, 1.0, 1.0),
     );
-    let c = (flip * m.base_color_transform * flip).to_cols_array_2d();
-    Mat3::from_cols(
-        vec3(c[0][0], c[0][1], c[0][2]),
-        vec3(c[1][0], c[1][1], c[1][2]),
-        vec3(c[2][0], c[2][1], c[2][2]),
-    )
+    flip * m.base_color_transform * flip
 }
 
 fn srgb_u8(linear: f32) -> u8 {

@@ -107,9 +107,11 @@ export function removeDir(dir) {
 
 /**
  * Headless Chromium with software WebGL2, on a fresh profile. Always close it: `close()` ends
- * the browser process and removes the profile.
+ * the browser process and removes the profile. `uncapped`: frames as fast as the page makes
+ * them, not at the display's 60 Hz (for benchmarks: at the cap, a fast page and a slow one
+ * both show 60).
  */
-export async function launchBrowser({ phone = false } = {}) {
+export async function launchBrowser({ phone = false, uncapped = false } = {}) {
   const profile = tempDir('kamen-chromium-');
   // A phone: a 390 × 844 page at 3 device pixels per CSS pixel, driven by touch.
   const device = phone
@@ -127,7 +129,8 @@ export async function launchBrowser({ phone = false } = {}) {
       '--use-angle=swiftshader', '--disable-quic', '--no-first-run',
       '--disable-background-networking', '--disable-component-update', '--disable-sync',
       '--disable-background-timer-throttling', '--disable-renderer-backgrounding',
-      '--disable-backgrounding-occluded-windows'],
+      '--disable-backgrounding-occluded-windows',
+      ...(uncapped ? ['--disable-frame-rate-limit', '--disable-gpu-vsync'] : [])],
   });
   const browser = {
     async newPage({ viewport } = {}) {

@@ -215,6 +215,9 @@ const NEUTRAL = {
 async function parityRun(file, cases, viewport) {
   const channel = `vrm-parity-${file}`;
   const page = await openAnimator(browser, relay, `avatar=/avatars/${file}&gui=0&background=transparent&channel=${channel}`, { viewport });
+  // Compared as a viewer sees it, with the levels of detail the loader worker sends after the
+  // first frame (not racing them).
+  await waitHook(page, () => window.kamen.levels >= 1, null, 60000);
   const pub = await publisher(browser, relay, channel, page);
   const reference = await referencePage(viewport);
   try {
@@ -446,6 +449,7 @@ describe('compressed glTF in the page', () => {
     try {
       const k = await hook(page);
       assert.deepEqual(k.errors, [], `${avatar}: ${page.logs.join('\n')}`);
+      await waitHook(page, () => window.kamen.levels >= 1, null, 60000);
       await settle(page, 3);
       return image(await page.evaluate(`(${READ_KAMEN})()`));
     } finally {

@@ -2,19 +2,20 @@
 // texture (4 texels per joint, jointsPerRow joints per row), over CPU-morphed positions and
 // normals.
 // Outputs what three-d's materials read (pos, nor, uvs, col; col is white, and surface.rs
-// builds it into their shaders as a constant).
+// builds it into their shaders as a constant). Attribute locations are fixed (gl.rs), so one
+// vertex array per primitive serves every program.
 uniform mat4 viewProjection;
 
-in vec3 position;
-in vec3 normal;
-in vec2 uv_coordinates;
+layout(location = 0) in vec3 position;
+layout(location = 1) in vec3 normal;
+layout(location = 2) in vec2 uv_coordinates;
 
 #ifndef USE_SKIN
 uniform mat4 modelMatrix;
 uniform mat3 normalMatrix;
 #else
-in vec4 joint_indices;
-in vec4 joint_weights;
+layout(location = 3) in vec4 joint_indices;
+layout(location = 4) in vec4 joint_weights;
 uniform sampler2D jointTexture;
 uniform int jointsPerRow;
 

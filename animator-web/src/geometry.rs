@@ -1,0 +1,355 @@
+//! A primitive on the GPU: its vertices in one vertex array (skinned in the vertex shader by
+//! joint matrices in a float texture, over CPU-morphed positions and normals), its levels of
+//! detail, and its draw through kamen's programs or, for MToon, through three-d's.
+
+use std::cell::{Cell, RefCell};
+use std::rc::Rc;
+
+use glam::{Mat4 as GMat4, Vec3 as GVec3};
+use kamen_avatar::Morpher;
+use kamen_avatar::lod::LevelError;
+use three_d::context::{self as gl, HasContext};
+use three_d::*;
+
+use crate::gl::{GlBuffer, GlProgram, GlState, GlTexture, JOINT_UNIT, Value};
+use crate::joints::JointTexture;
+use crate::stats::Triangles;
+
+/// Joint matrices of one skin, on the GPU once per frame, shared by every primitive it deforms.
+pub struct SkinTexture {
+    texture: GlTexture,
+    layout: JointTexture,
+    texels: Vec<[f32; 4]>,
+}
+
+impl SkinTexture {
+    pub fn new(context: &Context, layout: JointTexture) -> Result<Self, String> {
+        Ok(SkinTexture {
+            texture: GlTexture::rgba32f(context, layout.width, layout.height)?,
+            layout,
+            texels: vec![[0.0; 4]; (layout.width * layout.height) as usize],
+        })
+    }
+
+    /// Uploads this frame's joint matrices (between frames: see [`GlState::forget`]).
+    pub fn upload(&mut self, joints: impl Iterator<Item = GMat4>) {
+        for (j, m) in joints.enumerate() {
+            for c in 0..4 {
+                self.texels[self.layout.texel(j, c)] = m.col(c).to_array();
+            }
+        }
+        self.texture
+            .fill_rgba32f(self.layout.width, self.layout.height, &self.texels);
+    }
+}
+
+/// Linear blend skinning over CPU-morphed positions and normals.
+pub struct SkinnedGeometry {
+    pub context: Context,
+    vertex_array: gl::VertexArray,
+    positions: GlBuffer,
+    normals: GlBuffer,
+    /// Read by the GPU through the vertex array only; kept for their lifetime.
+    _attributes: Vec<GlBuffer>,
+    indices: GlBuffer,
+    /// Coarser triangles over the same vertices and their errors in the mesh's units (see
+    /// `kamen_avatar::lod`; none until the loader worker has sent them), and the one chosen
+    /// for this frame's draw.
+    levels: Vec<(GlBuffer, LevelError)>,
+    level: Cell<Option<usize>>,
+    /// The index buffer the vertex array holds now.
+    bound_indices: Cell<gl::Buffer>,
+    pub skin: Option<Rc<RefCell<SkinTexture>>>,
+    /// World matrix of unskinned primitives (skinned ones are placed by their joints), and the
+    /// matrix for its normals.
+    model: [f32; 16],
+    normal_matrix: [f32; 9],
+}
+
+impl SkinnedGeometry {
+    /// Uploads `prim` (made between frames: it binds buffers and a vertex array).
+    pub fn new(
+        context: &Context,
+        prim: &kamen_avatar::model::Primitive,
+        skin: Option<Rc<RefCell<SkinTexture>>>,
+    ) -> Result<Self, String> {
+        let positions: Vec<[f32; 3]> = prim.positions.iter().map(|p| p.to_array()).collect();
+        let normals: Vec<[f32; 3]> = prim.normals.iter().map(|n| n.to_array()).collect();
+        // v flipped, as three-d's textures are stored (see `GlTexture::srgba8`).
+        let uvs: Vec<[f32; 2]> = match &prim.uvs {
+            Some(uvs) => uvs.iter().map(|[u, v]| [*u, 1.0 - *v]).collect(),
+            None => vec![[0.0, 0.0]; positions.len()],
+        };
+        let skin = skin.filter(|_| !prim.joints.is_empty());
+        let array = gl::ARRAY_BUFFER;
+        let positions = GlBuffer::new(context, array, &positions, !prim.targets.is_empty())?;
+        let normals = GlBuffer::new(context, array, &normals, !prim.targets.is_empty())?;
+        let mut attributes = vec![(
+            crate::gl::UV,
+            2,
+            GlBuffer::new(context, array, &uvs, false)?,
+        )];
+        if skin.is_some() {
+            let joints: Vec<[f32; 4]> = prim.joints.iter().map(|j| j.map(f32::from)).collect();
+            attributes.push((
+                crate::gl::JOINTS,
+                4,
+                GlBuffer::new(context, array, &joints, false)?,
+            ));
+            attributes.push((
+                crate::gl::WEIGHTS,
+                4,
+                GlBuffer::new(context, array, &prim.weights, false)?,
+            ));
+        }
+        let indices = GlBuffer::new(context, gl::ELEMENT_ARRAY_BUFFER, &prim.indices, false)?;
+        // SAFETY: a new vertex array over buffers this geometry owns.
+        let vertex_array = unsafe {
+            let vao = context.create_vertex_array()?;
+            context.bind_vertex_array(Some(vao));
+            let pointers = [
+                (crate::gl::POSITION, 3, &positions),
+                (crate::gl::NORMAL, 3, &normals),
+            ];
+            for (location, size, buffer) in pointers
+                .into_iter()
+                .chain(attributes.iter().map(|(l, s, b)| (*l, *s, b)))
+            {
+                context.bind_buffer(array, Some(buffer.id));
+                context.enable_vertex_attrib_array(location);
+                context.vertex_attrib_pointer_f32(location, size, gl::FLOAT, false, 0, 0);
+            }
+            context.bind_buffer(array, None);
+            context.bind_buffer(gl::ELEMENT_ARRAY_BUFFER, Some(indices.id));
+            context.bind_vertex_array(None);
+            vao
+        };
+        Ok(SkinnedGeometry {
+            context: context.clone(),
+            vertex_array,
+            positions,
+            normals,
+            _attributes: attributes.into_iter().map(|(_, _, b)| b).collect(),
+            bound_indices: Cell::new(indices.id),
+            indices,
+            levels: Vec::new(),
+            level: Cell::new(None),
+            skin,
+            model: GMat4::IDENTITY.to_cols_array(),
+            normal_matrix: glam::Mat3::IDENTITY.to_cols_array(),
+        })
+    }
+
+    pub fn set_model(&mut self, world: GMat4) {
+        self.model = world.to_cols_array();
+        self.normal_matrix = glam::Mat3::from_mat4(world)
+            .inverse()
+            .transpose()
+            .to_cols_array();
+    }
+
+    pub fn set_levels(&mut self, levels: &[kamen_avatar::lod::Level]) -> Result<(), String> {
+        let levels = levels
+            .iter()
+            .map(|l| {
+                GlBuffer::new(&self.context, gl::ELEMENT_ARRAY_BUFFER, &l.indices, false)
+                    .map(|b| (b, l.error.clone()))
+            })
+            .collect::<Result<_, _>>()?;
+        // The full triangles back in the vertex array before any earlier level goes.
+        self.level.set(None);
+        // SAFETY: the vertex array is this geometry's own; none is left bound.
+        unsafe {
+            self.context.bind_vertex_array(Some(self.vertex_array));
+            self.select_indices();
+            self.context.bind_vertex_array(None);
+        }
+        self.levels = levels;
+        Ok(())
+    }
+
+    /// Draws the coarsest level that strays under a pixel where the primitive is drawn (see
+    /// `gpu::Placed`); returns the triangles it will draw and its full count.
+    pub fn choose_level(&self, (whole, by_joint): (f32, Vec<f32>)) -> Triangles {
+        let level = kamen_avatar::lod::choose(self.levels.iter().map(|(_, e)| e), whole, &by_joint);
+        self.level.set(level);
+        Triangles {
+            drawn: self.chosen_indices().len / 3,
+            full: self.indices.len / 3,
+        }
+    }
+
+    /// Uploads the morphed vertices in `range` (only those changed since the last upload).
+    pub fn set_morphed(&mut self, morpher: &Morpher, range: std::ops::Range<usize>) {
+        let as_arrays = |v: &[GVec3]| v.iter().map(|p| p.to_array()).collect::<Vec<[f32; 3]>>();
+        self.positions
+            .write(range.start, &as_arrays(&morpher.positions[range.clone()]));
+        self.normals
+            .write(range.start, &as_arrays(&morpher.normals[range]));
+    }
+
+    fn chosen_indices(&self) -> &GlBuffer {
+        match self.level.get().and_then(|i| self.levels.get(i)) {
+            Some((level, _)) => level,
+            None => &self.indices,
+        }
+    }
+
+    /// Puts this frame's level in the vertex array, which is bound; returns its index count.
+    fn select_indices(&self) -> u32 {
+        let indices = self.chosen_indices();
+        if self.bound_indices.get() != indices.id {
+            // SAFETY: the vertex array is bound: the element binding is its own.
+            unsafe {
+                self.context
+                    .bind_buffer(gl::ELEMENT_ARRAY_BUFFER, Some(indices.id));
+            }
+            self.bound_indices.set(indices.id);
+        }
+        indices.len as u32
+    }
+
+    /// The vertex shader's text (three-d's header is added by whoever links it).
+    pub fn vertex_shader_source(&self) -> String {
+        let skin = if self.skin.is_some() {
+            "#define USE_SKIN\n"
+        } else {
+            ""
+        };
+        format!("{skin}{}", include_str!("shaders/skinned.vert"))
+    }
+
+    /// Which vertex shader variant it needs.
+    pub fn variant(&self) -> u16 {
+        self.skin.is_some() as u16
+    }
+
+    /// Draws with one of kamen's programs, `program` already in use.
+    pub fn draw(&self, state: &GlState, program: &GlProgram, view_projection: &[f32; 16]) {
+        program.set("viewProjection", Value::Mat4(*view_projection));
+        match &self.skin {
+            Some(skin) => {
+                let skin = skin.borrow();
+                state.bind_texture(JOINT_UNIT, skin.texture.id);
+                program.set("jointTexture", Value::I32(JOINT_UNIT as i32));
+                program.set(
+                    "jointsPerRow",
+                    Value::I32(skin.layout.joints_per_row as i32),
+                );
+            }
+            None => {
+                program.set("modelMatrix", Value::Mat4(self.model));
+                program.set("normalMatrix", Value::Mat3(self.normal_matrix));
+            }
+        }
+        state.bind_vertex_array(self.vertex_array);
+        let count = self.select_indices();
+        state.draw(program, count);
+    }
+}
+
+impl Drop for SkinnedGeometry {
+    fn drop(&mut self) {
+        // SAFETY: the vertex array is this geometry's own.
+        unsafe { self.context.delete_vertex_array(self.vertex_array) }
+    }
+}
+
+/// MToon's surfaces and outlines are three-d materials: drawn through three-d's program with
+/// this geometry's vertex array (its attribute locations are fixed in the shader).
+impl Geometry for SkinnedGeometry {
+    fn draw(&self, viewer: &dyn Viewer, program: &Program, render_states: RenderStates) {
+        program.use_uniform("viewProjection", viewer.projection() * viewer.view());
+        match &self.skin {
+            Some(skin) => {
+                let skin = skin.borrow();
+                // SAFETY: binds the joint texture on its own unit, above three-d's.
+                unsafe {
+                    self.context.active_texture(gl::TEXTURE0 + JOINT_UNIT);
+                    self.context
+                        .bind_texture(gl::TEXTURE_2D, Some(skin.texture.id));
+                }
+                program.use_uniform("jointTexture", JOINT_UNIT as i32);
+                program.use_uniform("jointsPerRow", skin.layout.joints_per_row as i32);
+            }
+            None => {
+                let m = |a: &[f32; 16]| Mat4::from(GMat4::from_cols_array(a).to_cols_array_2d());
+                let n = glam::Mat3::from_cols_array(&self.normal_matrix).to_cols_array_2d();
+                program.use_uniform("modelMatrix", m(&self.model));
+                program.use_uniform("normalMatrix", Mat3::from(n));
+            }
+        }
+        program.draw_with(render_states, viewer.viewport(), || {
+            // SAFETY: three-d's program is in use; the vertex array is unbound after, so
+            // three-d's clean-up (disabling its attributes) leaves it as it is.
+            unsafe {
+                self.context.bind_vertex_array(Some(self.vertex_array));
+                let count = self.select_indices() as i32;
+                self.context
+                    .draw_elements(gl::TRIANGLES, count, gl::UNSIGNED_INT, 0);
+                self.context.bind_vertex_array(None);
+            }
+        });
+    }
+
+    fn vertex_shader_source(&self) -> String {
+        SkinnedGeometry::vertex_shader_source(self)
+    }
+
+    fn id(&self) -> GeometryId {
+        // In the range three-d leaves to applications.
+        GeometryId(0x4b00 | self.variant())
+    }
+
+    renders_through_three_d!();
+
+    fn aabb(&self) -> AxisAlignedBoundingBox {
+        // Skinned vertices go where the bones take them: never frustum-culled.
+        AxisAlignedBoundingBox::INFINITE
+    }
+}
+
+/// A three-d draw that failed (a shader that does not build) is a bug, not a file's fault: it
+/// stops the page with its message, as three-d's own renderers do.
+pub fn render_or_panic(result: Result<(), RendererError>) {
+    if let Err(e) = result {
+        panic!("{e}");
+    }
+}
+
+/// `Geometry::render_with_material` and `render_with_effect` through three-d's renderer, for a
+/// geometry whose `context` field holds (or refers to) the page's context.
+macro_rules! renders_through_three_d {
+    () => {
+        fn render_with_material(
+            &self,
+            material: &dyn Material,
+            viewer: &dyn Viewer,
+            lights: &[&dyn Light],
+        ) {
+            let result = render_with_material(&self.context, viewer, self, material, lights);
+            $crate::geometry::render_or_panic(result);
+        }
+
+        fn render_with_effect(
+            &self,
+            effect: &dyn Effect,
+            viewer: &dyn Viewer,
+            lights: &[&dyn Light],
+            color_texture: Option<ColorTexture>,
+            depth_texture: Option<DepthTexture>,
+        ) {
+            let result = render_with_effect(
+                &self.context,
+                viewer,
+                self,
+                effect,
+                lights,
+                color_texture,
+                depth_texture,
+            );
+            $crate::geometry::render_or_panic(result);
+        }
+    };
+}
+pub(crate) use renders_through_three_d;

@@ -1,0 +1,571 @@
+//! kamen's own WebGL plumbing for the avatars' draws: programs that remember what each uniform
+//! holds, vertex arrays built once per primitive, and the state last set (program, vertex
+//! array, textures, render states), so that a frame makes only the calls that change something.
+//!
+//! Why not three-d's `Program`: three-d 0.19 wraps every uniform in `useProgram(p)` …
+//! `useProgram(null)`, re-points every attribute on every draw (eight calls each) and disables
+//! them after — about 110 WebGL calls per primitive, each a crossing from wasm into the
+//! browser's WebGL validation. A draw here is a vertex array bind, the uniforms whose values
+//! changed and the draw call. three-d still makes the context, the canvas targets, the MToon
+//! programs and egui; whatever three-d draws, [`GlState::forget`] is called after it.
+
+use std::cell::{Cell, RefCell};
+use std::collections::HashMap;
+use std::rc::Rc;
+
+use three_d::context::{self as gl, HasContext};
+use three_d::{Context, RenderStates, Viewport};
+
+/// Attribute locations, fixed in the vertex shader (`layout(location = …)`), so one vertex
+/// array serves every program that draws a primitive, three-d's MToon programs included.
+pub const POSITION: u32 = 0;
+pub const NORMAL: u32 = 1;
+pub const UV: u32 = 2;
+pub const JOINTS: u32 = 3;
+pub const WEIGHTS: u32 = 4;
+
+/// The texture unit of the joint matrices: above the units three-d hands its MToon textures
+/// (it numbers a program's samplers from 0), so both can be bound at once.
+pub const JOINT_UNIT: u32 = 15;
+
+/// A value of a uniform, as compared with the one the program holds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Value {
+    F32(f32),
+    I32(i32),
+    U32(u32),
+    Vec3([f32; 3]),
+    Vec4([f32; 4]),
+    Mat3([f32; 9]),
+    Mat4([f32; 16]),
+}
+
+struct Uniform {
+    location: gl::UniformLocation,
+    /// What the program holds (`None` until first set).
+    value: Cell<Option<Value>>,
+}
+
+/// A linked program and its active uniforms.
+pub struct GlProgram {
+    context: Context,
+    id: gl::Program,
+    uniforms: HashMap<String, Uniform>,
+    /// Names and sampler units given out, in order.
+    samplers: RefCell<Vec<String>>,
+    /// Checked once, after the first draw: every active uniform was given a value.
+    checked: Cell<bool>,
+    /// What the program draws, for the error naming a uniform nothing sets.
+    label: String,
+}
+
+impl GlProgram {
+    /// Compiles and links `vertex` and `fragment` (without their `#version` header, which is
+    /// three-d's: WebGL2's GLSL ES 3.00 at high precision where the GPU has it).
+    pub fn new(
+        context: &Context,
+        vertex: &str,
+        fragment: &str,
+        label: &str,
+    ) -> Result<GlProgram, String> {
+        const HEADER: &str = "#version 300 es\n#ifdef GL_FRAGMENT_PRECISION_HIGH\n\
+            precision highp float;\nprecision highp int;\nprecision highp sampler2DArray;\n\
+            precision highp sampler3D;\n#else\nprecision mediump float;\nprecision mediump int;\n\
+            precision mediump sampler2DArray;\nprecision mediump sampler3D;\n#endif\n";
+        // SAFETY: plain object creation and queries on the current WebGL2 context.
+        unsafe {
+            let compile = |kind: u32, source: &str| -> Result<gl::Shader, String> {
+                let shader = context.create_shader(kind)?;
+                context.shader_source(shader, &format!("{HEADER}{source}"));
+                context.compile_shader(shader);
+                if context.get_shader_compile_status(shader) {
+                    Ok(shader)
+                } else {
+                    let log = context.get_shader_info_log(shader);
+                    context.delete_shader(shader);
+                    Err(format!("the shader for {label} does not compile: {log}"))
+                }
+            };
+            let vs = compile(gl::VERTEX_SHADER, vertex)?;
+            let fs = compile(gl::FRAGMENT_SHADER, fragment)?;
+            let id = context.create_program()?;
+            context.attach_shader(id, vs);
+            context.attach_shader(id, fs);
+            context.link_program(id);
+            context.detach_shader(id, vs);
+            context.detach_shader(id, fs);
+            context.delete_shader(vs);
+            context.delete_shader(fs);
+            if !context.get_program_link_status(id) {
+                let log = context.get_program_info_log(id);
+                context.delete_program(id);
+                return Err(format!("the shaders for {label} do not link: {log}"));
+            }
+            let mut uniforms = HashMap::new();
+            for i in 0..context.get_active_uniforms(id) {
+                let Some(active) = context.get_active_uniform(id, i) else {
+                    continue;
+                };
+                if let Some(location) = context.get_uniform_location(id, &active.name) {
+                    uniforms.insert(
+                        active.name,
+                        Uniform {
+                            location,
+                            value: Cell::new(None),
+                        },
+                    );
+                }
+            }
+            Ok(GlProgram {
+                context: context.clone(),
+                id,
+                uniforms,
+                samplers: RefCell::new(Vec::new()),
+                checked: Cell::new(false),
+                label: label.to_string(),
+            })
+        }
+    }
+
+    /// Sets uniform `name` to `value` if the program uses it and holds something else.
+    pub fn set(&self, name: &str, value: Value) {
+        let Some(uniform) = self.uniforms.get(name) else {
+            return;
+        };
+        if uniform.value.get() == Some(value) {
+            return;
+        }
+        uniform.value.set(Some(value));
+        let at = Some(&uniform.location);
+        let c = &self.context;
+        // SAFETY: the program is current (see `GlState::use_program`) and `at` is its own.
+        unsafe {
+            match value {
+                Value::F32(x) => c.uniform_1_f32(at, x),
+                Value::I32(x) => c.uniform_1_i32(at, x),
+                Value::U32(x) => c.uniform_1_u32(at, x),
+                Value::Vec3([x, y, z]) => c.uniform_3_f32(at, x, y, z),
+                Value::Vec4([x, y, z, w]) => c.uniform_4_f32(at, x, y, z, w),
+                Value::Mat3(m) => c.uniform_matrix_3_f32_slice(at, false, &m),
+                Value::Mat4(m) => c.uniform_matrix_4_f32_slice(at, false, &m),
+            }
+        }
+    }
+
+    /// The texture unit of sampler `name` (one per sampler, numbered as first asked for; the
+    /// sampler uniform is pointed at it).
+    pub fn unit(&self, name: &str) -> u32 {
+        let mut samplers = self.samplers.borrow_mut();
+        let unit = match samplers.iter().position(|s| s == name) {
+            Some(i) => i as u32,
+            None => {
+                samplers.push(name.to_string());
+                samplers.len() as u32 - 1
+            }
+        };
+        drop(samplers);
+        self.set(name, Value::I32(unit as i32));
+        unit
+    }
+
+    /// Panics, naming it, if a uniform the shaders use was never set: a shader that reads a
+    /// uniform kamen does not know would draw with zeros (three-d's shaders changed).
+    fn check_complete(&self) {
+        if self.checked.replace(true) {
+            return;
+        }
+        let mut missing: Vec<&str> = self
+            .uniforms
+            .iter()
+            .filter(|(_, u)| u.value.get().is_none())
+            .map(|(name, _)| name.as_str())
+            .collect();
+        missing.sort_unstable();
+        assert!(
+            missing.is_empty(),
+            "kamen: the shader for {} reads uniforms nothing sets: {}",
+            self.label,
+            missing.join(", ")
+        );
+    }
+}
+
+impl Drop for GlProgram {
+    fn drop(&mut self) {
+        // SAFETY: the program is this object's own.
+        unsafe { self.context.delete_program(self.id) }
+    }
+}
+
+/// What the context was last set to by kamen's draws; `None` where unknown (after three-d or
+/// egui drew, or at the start of a frame).
+pub struct GlState {
+    context: Context,
+    program: Cell<Option<gl::Program>>,
+    vertex_array: Cell<Option<gl::VertexArray>>,
+    textures: RefCell<HashMap<u32, gl::Texture>>,
+    render_states: Cell<Option<RenderStates>>,
+    viewport: Cell<Option<Viewport>>,
+}
+
+impl GlState {
+    pub fn new(context: &Context) -> GlState {
+        GlState {
+            context: context.clone(),
+            program: Cell::default(),
+            vertex_array: Cell::default(),
+            textures: RefCell::default(),
+            render_states: Cell::default(),
+            viewport: Cell::default(),
+        }
+    }
+
+    /// Forgets everything: someone else (three-d, egui) may have changed it.
+    pub fn forget(&self) {
+        self.program.set(None);
+        self.vertex_array.set(None);
+        self.textures.borrow_mut().clear();
+        self.render_states.set(None);
+        self.viewport.set(None);
+    }
+
+    pub fn use_program(&self, program: &GlProgram) {
+        let context = &self.context;
+        if self.program.get() != Some(program.id) {
+            // SAFETY: the program is alive (borrowed).
+            unsafe { context.use_program(Some(program.id)) };
+            self.program.set(Some(program.id));
+        }
+    }
+
+    pub fn bind_vertex_array(&self, vertex_array: gl::VertexArray) {
+        let context = &self.context;
+        if self.vertex_array.get() != Some(vertex_array) {
+            // SAFETY: as above.
+            unsafe { context.bind_vertex_array(Some(vertex_array)) };
+            self.vertex_array.set(Some(vertex_array));
+        }
+    }
+
+    pub fn bind_texture(&self, unit: u32, texture: gl::Texture) {
+        let context = &self.context;
+        let mut bound = self.textures.borrow_mut();
+        if bound.get(&unit) != Some(&texture) {
+            // SAFETY: as above.
+            unsafe {
+                context.active_texture(gl::TEXTURE0 + unit);
+                context.bind_texture(gl::TEXTURE_2D, Some(texture));
+            }
+            bound.insert(unit, texture);
+        }
+    }
+
+    /// Sets the viewport and render states where they differ from the last draw's.
+    pub fn set_states(&self, viewport: Viewport, states: RenderStates) {
+        let context = &self.context;
+        if self.viewport.get() != Some(viewport) {
+            context.set_viewport(viewport);
+            self.viewport.set(Some(viewport));
+        }
+        let same = self.render_states.get().is_some_and(|s| {
+            s.cull == states.cull
+                && s.write_mask == states.write_mask
+                && s.depth_test == states.depth_test
+                && s.blend == states.blend
+        });
+        if !same {
+            context.set_render_states(states);
+            self.render_states.set(Some(states));
+        }
+    }
+
+    /// Draws `count` indices of the bound vertex array's element buffer with `program`.
+    pub fn draw(&self, program: &GlProgram, count: u32) {
+        // SAFETY: the vertex array bound holds the element buffer these indices are in.
+        unsafe {
+            self.context
+                .draw_elements(gl::TRIANGLES, count as i32, gl::UNSIGNED_INT, 0)
+        };
+        program.check_complete();
+    }
+}
+
+/// A buffer of plain values (vertex attributes or indices).
+pub struct GlBuffer {
+    context: Context,
+    pub id: gl::Buffer,
+    pub len: usize,
+}
+
+impl GlBuffer {
+    /// A buffer for `target` (ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER) holding `data`; `dynamic`
+    /// when parts are rewritten each frame (morphed vertices).
+    pub fn new<T: bytemuck::Pod>(
+        context: &Context,
+        target: u32,
+        data: &[T],
+        dynamic: bool,
+    ) -> Result<GlBuffer, String> {
+        let usage = if dynamic {
+            gl::DYNAMIC_DRAW
+        } else {
+            gl::STATIC_DRAW
+        };
+        // SAFETY: a new buffer, filled while bound to `target`. An element buffer is only
+        // bound with its vertex array bound (see `GlState`), so the binding is left to that.
+        unsafe {
+            let id = context.create_buffer()?;
+            if target == gl::ELEMENT_ARRAY_BUFFER {
+                context.bind_vertex_array(None);
+            }
+            context.bind_buffer(target, Some(id));
+            context.buffer_data_u8_slice(target, bytemuck::cast_slice(data), usage);
+            context.bind_buffer(target, None);
+            Ok(GlBuffer {
+                context: context.clone(),
+                id,
+                len: data.len(),
+            })
+        }
+    }
+
+    /// Rewrites the values from index `start` on with `data`.
+    pub fn write<T: bytemuck::Pod>(&self, start: usize, data: &[T]) {
+        // SAFETY: the buffer is this object's own; the range is checked by WebGL.
+        unsafe {
+            self.context.bind_buffer(gl::ARRAY_BUFFER, Some(self.id));
+            self.context.buffer_sub_data_u8_slice(
+                gl::ARRAY_BUFFER,
+                (start * std::mem::size_of::<T>()) as i32,
+                bytemuck::cast_slice(data),
+            );
+            self.context.bind_buffer(gl::ARRAY_BUFFER, None);
+        }
+    }
+}
+
+impl Drop for GlBuffer {
+    fn drop(&mut self) {
+        // SAFETY: the buffer is this object's own.
+        unsafe { self.context.delete_buffer(self.id) }
+    }
+}
+
+/// A 2D texture owned by kamen's draws.
+pub struct GlTexture {
+    context: Context,
+    pub id: gl::Texture,
+}
+
+impl GlTexture {
+    /// A colour image (RGBA8, rows from the top), mipmapped and repeating, made as three-d
+    /// 0.19's materials make theirs from a default `CpuTexture`: colour converted to linear on
+    /// the CPU, rows flipped, its mip count. (Left sRGB for the GPU to decode, SwiftShader
+    /// decodes every texel it filters: slower per pixel.)
+    pub fn srgba8(context: &Context, width: u32, height: u32, rgba: &[u8]) -> Result<Self, String> {
+        let max_side = width.max(height);
+        let levels = if max_side < 2 {
+            1
+        } else {
+            max_side.next_power_of_two().ilog2() as i32
+        };
+        let row = width as usize * 4;
+        let mut texels = three_d::TextureData::RgbaU8(
+            rgba.chunks_exact(row)
+                .rev()
+                .flat_map(|r| r.chunks_exact(4))
+                .map(|c| [c[0], c[1], c[2], c[3]])
+                .collect(),
+        );
+        texels.to_linear_srgb();
+        let three_d::TextureData::RgbaU8(linear) = texels else {
+            unreachable!("to_linear_srgb keeps the format")
+        };
+        let flipped: &[u8] = bytemuck::cast_slice(&linear);
+        let texture = Self::new(context, levels, gl::RGBA8, width, height)?;
+        // SAFETY: the texture was just made and is bound to TEXTURE_2D.
+        unsafe {
+            let c = context;
+            c.tex_sub_image_2d(
+                gl::TEXTURE_2D,
+                0,
+                0,
+                0,
+                width as i32,
+                height as i32,
+                gl::RGBA,
+                gl::UNSIGNED_BYTE,
+                gl::PixelUnpackData::Slice(Some(flipped)),
+            );
+            let params = [
+                (gl::TEXTURE_MIN_FILTER, gl::LINEAR_MIPMAP_LINEAR),
+                (gl::TEXTURE_MAG_FILTER, gl::LINEAR),
+                (gl::TEXTURE_WRAP_S, gl::REPEAT),
+                (gl::TEXTURE_WRAP_T, gl::REPEAT),
+            ];
+            for (name, value) in params {
+                c.tex_parameter_i32(gl::TEXTURE_2D, name, value as i32);
+            }
+            c.generate_mipmap(gl::TEXTURE_2D);
+            c.bind_texture(gl::TEXTURE_2D, None);
+        }
+        Ok(texture)
+    }
+
+    /// An RGBA32F texture read with `texelFetch` (joint matrices), filled by [`Self::fill_rgba32f`].
+    pub fn rgba32f(context: &Context, width: u32, height: u32) -> Result<Self, String> {
+        let texture = Self::new(context, 1, gl::RGBA32F, width, height)?;
+        // SAFETY: as above.
+        unsafe {
+            for name in [gl::TEXTURE_MIN_FILTER, gl::TEXTURE_MAG_FILTER] {
+                context.tex_parameter_i32(gl::TEXTURE_2D, name, gl::NEAREST as i32);
+            }
+            context.bind_texture(gl::TEXTURE_2D, None);
+        }
+        Ok(texture)
+    }
+
+    /// Rewrites the whole of an RGBA32F texture, rows from the top (`texelFetch` reads them
+    /// as given).
+    /// Between frames (it binds the texture: see [`GlState::forget`]).
+    pub fn fill_rgba32f(&self, width: u32, height: u32, texels: &[[f32; 4]]) {
+        // SAFETY: the texture is this object's own.
+        unsafe {
+            self.context.active_texture(gl::TEXTURE0 + JOINT_UNIT);
+            self.context.bind_texture(gl::TEXTURE_2D, Some(self.id));
+            self.context.tex_sub_image_2d(
+                gl::TEXTURE_2D,
+                0,
+                0,
+                0,
+                width as i32,
+                height as i32,
+                gl::RGBA,
+                gl::FLOAT,
+                gl::PixelUnpackData::Slice(Some(bytemuck::cast_slice(texels))),
+            );
+        }
+    }
+
+    fn new(
+        context: &Context,
+        levels: i32,
+        format: u32,
+        width: u32,
+        height: u32,
+    ) -> Result<Self, String> {
+        // SAFETY: a new texture, left bound to TEXTURE_2D for the caller to fill.
+        unsafe {
+            let id = context.create_texture()?;
+            context.bind_texture(gl::TEXTURE_2D, Some(id));
+            context.tex_storage_2d(gl::TEXTURE_2D, levels, format, width as i32, height as i32);
+            Ok(GlTexture {
+                context: context.clone(),
+                id,
+            })
+        }
+    }
+}
+
+impl Drop for GlTexture {
+    fn drop(&mut self) {
+        // SAFETY: the texture is this object's own.
+        unsafe { self.context.delete_texture(self.id) }
+    }
+}
+
+/// kamen's programs by what they are built from (vertex shader variant, three-d material id),
+/// and the state: one for the page, shared by its avatars.
+pub struct DrawCache {
+    pub state: GlState,
+    programs: RefCell<HashMap<(u16, u16), Rc<GlProgram>>>,
+}
+
+impl DrawCache {
+    pub fn new(context: &Context) -> DrawCache {
+        DrawCache {
+            state: GlState::new(context),
+            programs: RefCell::default(),
+        }
+    }
+
+    /// The program for `key`, linked from `sources()` (vertex, fragment, what it draws) the
+    /// first time.
+    pub fn program(
+        &self,
+        key: (u16, u16),
+        sources: impl FnOnce() -> (String, String, String),
+    ) -> Result<Rc<GlProgram>, String> {
+        if let Some(p) = self.programs.borrow().get(&key) {
+            return Ok(p.clone());
+        }
+        let (vertex, fragment, label) = sources();
+        let program = Rc::new(GlProgram::new(
+            &self.state.context,
+            &vertex,
+            &fragment,
+            &label,
+        )?);
+        self.programs.borrow_mut().insert(key, program.clone());
+        Ok(program)
+    }
+}
+
+/// Keeps at most two of the page's frames queued in the GPU: a frame is drawn only once the
+/// GPU has finished the one before the last (a fence after each). Without it, a page drawing
+/// faster than the GPU keeps up (a browser not throttled to the display, on software GL) piles
+/// frames up, each showing an older pose — in headless Chromium without a frame limit kamen.glb
+/// went from 300 frames/s to under 1 within seconds, and the page died. Not one frame: a fence's
+/// status reaches the page a frame late, so at the display's rate every other frame was skipped.
+pub struct FrameGate {
+    context: Context,
+    /// Fences after the frames still queued, oldest first.
+    fences: RefCell<std::collections::VecDeque<gl::Fence>>,
+    /// Animation frames skipped in a row waiting for the oldest.
+    waited: Cell<u32>,
+}
+
+impl FrameGate {
+    const IN_FLIGHT: usize = 2;
+    /// Animation frames (about 1 s) after which a fence still not signalled is dropped (a lost
+    /// context never signals it).
+    const PATIENCE: u32 = 60;
+
+    pub fn new(context: &Context) -> FrameGate {
+        FrameGate {
+            context: context.clone(),
+            fences: RefCell::default(),
+            waited: Cell::new(0),
+        }
+    }
+
+    /// Whether the GPU still has as many frames queued as allowed (the page should skip this
+    /// one).
+    pub fn busy(&self) -> bool {
+        let mut fences = self.fences.borrow_mut();
+        // SAFETY: the fences are this gate's own; their status is read without waiting.
+        let done = |f: gl::Fence| unsafe { self.context.get_sync_status(f) } == gl::SIGNALED;
+        while let Some(&oldest) = fences.front() {
+            if !done(oldest) && self.waited.get() < Self::PATIENCE {
+                break;
+            }
+            // SAFETY: as above.
+            unsafe { self.context.delete_sync(oldest) };
+            fences.pop_front();
+            self.waited.set(0);
+        }
+        let busy = fences.len() >= Self::IN_FLIGHT;
+        if busy {
+            self.waited.set(self.waited.get() + 1);
+        }
+        busy
+    }
+
+    /// Marks the end of a frame's commands.
+    pub fn submitted(&self) {
+        // SAFETY: a new fence in the page's context.
+        if let Ok(fence) = unsafe { self.context.fence_sync(gl::SYNC_GPU_COMMANDS_COMPLETE, 0) } {
+            self.fences.borrow_mut().push_back(fence);
+        }
+    }
+}
