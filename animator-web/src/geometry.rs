@@ -75,7 +75,7 @@ impl SkinnedGeometry {
     ) -> Result<Self, String> {
         let positions: Vec<[f32; 3]> = prim.positions.iter().map(|p| p.to_array()).collect();
         let normals: Vec<[f32; 3]> = prim.normals.iter().map(|n| n.to_array()).collect();
-        // v flipped, as three-d's textures are stored (see `GlTexture::srgba8`).
+        // v flipped, as three-d's textures are stored (see `GlTexture::color`).
         let uvs: Vec<[f32; 2]> = match &prim.uvs {
             Some(uvs) => uvs.iter().map(|[u, v]| [*u, 1.0 - *v]).collect(),
             None => vec![[0.0, 0.0]; positions.len()],

@@ -7,7 +7,8 @@
 //! them after — about 110 WebGL calls per primitive, each a crossing from wasm into the
 //! browser's WebGL validation. A draw here is a vertex array bind, the uniforms whose values
 //! changed and the draw call. three-d still makes the context, the canvas targets, the MToon
-//! programs and egui; whatever three-d draws, [`GlState::forget`] is called after it.
+//! programs and egui; whatever three-d draws, [`GlState::forget`] is called after it. And
+//! [`FrameGate`] keeps the page from queueing frames ahead of the GPU.
 
 use std::cell::{Cell, RefCell};
 use std::collections::HashMap;
@@ -362,7 +363,7 @@ impl GlTexture {
     /// 0.19's materials make theirs from a default `CpuTexture`: colour converted to linear on
     /// the CPU, rows flipped, its mip count. (Left sRGB for the GPU to decode, SwiftShader
     /// decodes every texel it filters: slower per pixel.)
-    pub fn srgba8(context: &Context, width: u32, height: u32, rgba: &[u8]) -> Result<Self, String> {
+    pub fn color(context: &Context, width: u32, height: u32, rgba: &[u8]) -> Result<Self, String> {
         let max_side = width.max(height);
         let levels = if max_side < 2 {
             1

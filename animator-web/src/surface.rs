@@ -57,7 +57,7 @@ impl Surface {
         };
         let texture = match m.base_color_image.map(|i| &images[i]) {
             Some(image) => Some((
-                GlTexture::srgba8(context, image.width, image.height, &image.rgba)?,
+                GlTexture::color(context, image.width, image.height, &image.rgba)?,
                 texture_transformation(m).to_cols_array(),
             )),
             None => None,

@@ -1,7 +1,8 @@
 // Hostile avatars in the page: a 100 000-node chain, 24 primitives sharing a sparse accessor
 // declaring gigabytes, a file of image bombs. While each loads (in the loader worker) and after,
 // the page keeps answering and drawing, its memory stays within the budget, and a file that is too
-// big is one clear line. Run: node tests/browser/hardening.mjs (after scripts/build-web.sh and
+// big is one clear line. And in a browser not held to the display's rate, the page keeps drawing
+// (frames do not pile up in the GPU). Run: node tests/browser/hardening.mjs (after scripts/build-web.sh and
 // cargo build --release -p kamen-relay).
 
 import assert from 'node:assert/strict';
@@ -12,7 +13,9 @@ import path from 'node:path';
 import { after, before, test } from 'node:test';
 
 import { chain, imageBombs, sharedSparse } from './hostile-files.mjs';
-import { checkBuilt, hook, launchBrowser, removeDir, startRelay, tempDir, waitHook } from './lib.mjs';
+import {
+  checkBuilt, hook, launchBrowser, publisher, removeDir, sleep, startRelay, tempDir, waitHook,
+} from './lib.mjs';
 
 let relay;
 let browser;
@@ -209,4 +212,49 @@ test('a file of image bombs is refused from the images\' headers', async () => {
   assert.match(error, /too big to load: image 0 \(30000×30000 pixels/, error);
   assertResponsive(r);
   assert.ok(r.rssGrowth < 96 * 1048576, `browser grew by ${r.rssGrowth / 1048576} MiB`);
+});
+
+test('without a frame limit the page keeps drawing: frames do not pile up in the GPU', async () => {
+  // Without its frame gate kamen.glb went from 300 frames/s to under 1 within seconds here (every
+  // morph upload into a buffer that queued frames still read), and the page died.
+  const uncapped = await launchBrowser({ uncapped: true });
+  try {
+    const page = await uncapped.browser.newPage({ viewport: { width: 1280, height: 720 } });
+    await page.goto(`${relay.url}/?avatar=/avatars/kamen.glb&gui=0&background=transparent&channel=unthrottled`);
+    await waitHook(page, () => window.kamen && window.kamen.ready && window.kamen.frames > 5, null, 60000);
+    await waitHook(page, () => window.kamen.levels >= 1, null, 60000);
+    const pub = await publisher(uncapped.browser, relay, 'unthrottled', page);
+    await pub.page.evaluate(() => {
+      let seq = 0;
+      window.driving = setInterval(() => {
+        const s = Math.sin(Date.now() / 240);
+        seq += 1;
+        window.pub.send(JSON.stringify({
+          v: 1, seq, t_us: Date.now() * 1000, source: 'browser-test', face: true,
+          head: { yaw: 0.3 * s, pitch: 0.1 * s, roll: 0, x: 0, y: 0, z: 0 },
+          mouth: { open: 0.5 + 0.5 * s, wide: 0, smile_l: 0, smile_r: 0, visemes: { a: 0, i: 0, u: 0, e: 0, o: 0 } },
+        }));
+      }, 16);
+    });
+    const rates = [];
+    for (let i = 0; i < 8; i += 1) {
+      const f0 = await page.evaluate(() => window.kamen.frames);
+      const t0 = Date.now();
+      await sleep(1000);
+      const f1 = await page.evaluate(() => window.kamen.frames);
+      rates.push(((f1 - f0) * 1000) / (Date.now() - t0));
+    }
+    console.log(JSON.stringify({ unthrottled: 'kamen.glb', frames_per_s: rates.map((r) => +r.toFixed(1)) }));
+    const k = await hook(page);
+    assert.deepEqual(k.errors, []);
+    // Piling up shows as seconds of hundreds of frames the GPU has not drawn (190–320 against
+    // its 6–15 here without the gate), then as the collapse (0.1–0.7 frames a second).
+    const median = [...rates].sort((a, b) => a - b)[rates.length >> 1];
+    const seen = rates.map((r) => r.toFixed(1)).join(' ');
+    assert.ok(Math.min(...rates) >= 1, `frames per second, second by second: ${seen}`);
+    assert.ok(Math.max(...rates) <= 3 * median + 5, `frames per second, second by second: ${seen}`);
+    await pub.close();
+  } finally {
+    await uncapped.close();
+  }
 });
