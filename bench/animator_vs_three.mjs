@@ -26,7 +26,7 @@ import { parseArgs } from 'node:util';
 
 import { lowPolyAvatar } from '../tests/browser/lowpoly-avatar.mjs';
 import {
-  AVATAR_DIRS, ROOT, checkBuilt, freePort, gitRevision, launchBrowser, publisher, removeDir,
+  AVATAR_DIRS, ROOT, checkBuilt, drive, freePort, gitRevision, launchBrowser, removeDir,
   sleep, startRelay, tempDir, waitHook,
 } from '../tests/browser/lib.mjs';
 
@@ -137,32 +137,6 @@ async function measure(page, frames, profile) {
   const n = Math.max(1, f1 - f0);
   const perFrame = Object.fromEntries(Object.keys(cpu1).map((k) => [k, +(((cpu1[k] - (cpu0[k] ?? 0)) / n).toFixed(1))]));
   return { fps: (n * 1000) / (t1 - t0), cpuMsPerFrame: perFrame };
-}
-
-/**
- * A publisher moving the head and the jaw every 16 ms, as the three.js page does. The frames are
- * made and sent by the publisher's own page on its timer: a round trip from Node per frame
- * (page.evaluate) cost the machine more CPU than kamen's page spends on a frame, and the
- * three.js page pays nothing like it.
- */
-async function drive(browser, relay, channel, page) {
-  const pub = await publisher(browser, relay, channel, page);
-  await pub.page.evaluate(() => {
-    let seq = 0;
-    window.driving = setInterval(() => {
-      const s = Math.sin(Date.now() / 240);
-      seq += 1;
-      window.pub.send(JSON.stringify({
-        v: 1, seq, t_us: Date.now() * 1000, source: 'bench', face: true,
-        head: { yaw: 0.3 * s, pitch: 0.1 * s, roll: 0, x: 0, y: 0, z: 0 },
-        mouth: { open: 0.5 + 0.5 * s, wide: 0, smile_l: 0, smile_r: 0, visemes: { a: 0, i: 0, u: 0, e: 0, o: 0 } },
-      }));
-    }, 16);
-  });
-  return async () => {
-    await pub.page.evaluate(() => clearInterval(window.driving));
-    await pub.close();
-  };
 }
 
 async function openKamen(browser, relay, avatars, channel) {

@@ -14,7 +14,7 @@ import { after, before, test } from 'node:test';
 
 import { chain, imageBombs, sharedSparse } from './hostile-files.mjs';
 import {
-  checkBuilt, hook, launchBrowser, publisher, removeDir, sleep, startRelay, tempDir, waitHook,
+  checkBuilt, drive, hook, launchBrowser, removeDir, sleep, startRelay, tempDir, waitHook,
 } from './lib.mjs';
 
 let relay;
@@ -223,19 +223,7 @@ test('without a frame limit the page keeps drawing: frames do not pile up in the
     await page.goto(`${relay.url}/?avatar=/avatars/kamen.glb&gui=0&background=transparent&channel=unthrottled`);
     await waitHook(page, () => window.kamen && window.kamen.ready && window.kamen.frames > 5, null, 60000);
     await waitHook(page, () => window.kamen.levels >= 1, null, 60000);
-    const pub = await publisher(uncapped.browser, relay, 'unthrottled', page);
-    await pub.page.evaluate(() => {
-      let seq = 0;
-      window.driving = setInterval(() => {
-        const s = Math.sin(Date.now() / 240);
-        seq += 1;
-        window.pub.send(JSON.stringify({
-          v: 1, seq, t_us: Date.now() * 1000, source: 'browser-test', face: true,
-          head: { yaw: 0.3 * s, pitch: 0.1 * s, roll: 0, x: 0, y: 0, z: 0 },
-          mouth: { open: 0.5 + 0.5 * s, wide: 0, smile_l: 0, smile_r: 0, visemes: { a: 0, i: 0, u: 0, e: 0, o: 0 } },
-        }));
-      }, 16);
-    });
+    const stopDriving = await drive(uncapped.browser, relay, 'unthrottled', page);
     const rates = [];
     for (let i = 0; i < 8; i += 1) {
       const f0 = await page.evaluate(() => window.kamen.frames);
@@ -253,7 +241,7 @@ test('without a frame limit the page keeps drawing: frames do not pile up in the
     const seen = rates.map((r) => r.toFixed(1)).join(' ');
     assert.ok(Math.min(...rates) >= 1, `frames per second, second by second: ${seen}`);
     assert.ok(Math.max(...rates) <= 3 * median + 5, `frames per second, second by second: ${seen}`);
-    await pub.close();
+    await stopDriving();
   } finally {
     await uncapped.close();
   }

@@ -206,6 +206,33 @@ export async function publisher(browser, relay, channel, front) {
   };
 }
 
+/**
+ * A publisher on `channel` moving the head and the jaw every 16 ms (for the benchmark and the
+ * unthrottled-browser test); returns a function that stops it. The frames are
+ * made and sent by the publisher's own page on its timer: a round trip from Node per frame
+ * (page.evaluate) cost the machine more CPU than kamen's page spends on a frame, and the
+ * three.js page pays nothing like it.
+ */
+export async function drive(browser, relay, channel, page) {
+  const pub = await publisher(browser, relay, channel, page);
+  await pub.page.evaluate(() => {
+    let seq = 0;
+    window.driving = setInterval(() => {
+      const s = Math.sin(Date.now() / 240);
+      seq += 1;
+      window.pub.send(JSON.stringify({
+        v: 1, seq, t_us: Date.now() * 1000, source: 'bench', face: true,
+        head: { yaw: 0.3 * s, pitch: 0.1 * s, roll: 0, x: 0, y: 0, z: 0 },
+        mouth: { open: 0.5 + 0.5 * s, wide: 0, smile_l: 0, smile_r: 0, visemes: { a: 0, i: 0, u: 0, e: 0, o: 0 } },
+      }));
+    }, 16);
+  });
+  return async () => {
+    await pub.page.evaluate(() => clearInterval(window.driving));
+    await pub.close();
+  };
+}
+
 /** A page of the relay's origin holding `window.pub`, a browser WebSocket open on `path`. */
 async function socketPage(browser, relay, path, front) {
   const page = await browser.newPage();
