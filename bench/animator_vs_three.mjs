@@ -10,8 +10,9 @@
 // third). Frames are paced by the display's 60 Hz, as a viewer's are (`--uncapped`: as fast as
 // each page goes, no frame limit or vsync — another scheduling, which favours pages that queue
 // frames ahead). Then the time from navigation to the first drawn frame of kamen.glb in each
-// page (fresh pages, alternated), and kamen with 1, 2, 4 and 8 avatars (kamen.glb and the VALID
-// avatars): frame time and coverage against one avatar's. Prints JSON lines; exits 1 when kamen
+// page (fresh pages, alternated), and kamen with 1, 2, 4 and 8 avatars (kamen.glb, the VALID
+// avatars and the robot; every count once per round): frame time and coverage against one
+// avatar's. Prints JSON lines; exits 1 when kamen
 // is slower than three.js on any avatar, starts later, or 8 avatars take more than twice one
 // avatar's frame time per covered pixel.
 //
@@ -208,40 +209,54 @@ async function firstFrames(browser, relay, server) {
   return kamenMs > threeMs;
 }
 
-/** kamen with 1, 2, 4 and 8 avatars: frame time and coverage against one avatar's. */
+/** kamen with 1, 2, 4 and 8 avatars: frame time and coverage against one avatar's. Each round
+ * opens every count in turn, starting one further along each time, so that the machine's drift
+ * over minutes and what the last page left the GPU process to do fall on all counts alike
+ * (measured one count after the other, the ratio of 8 to 1 moved with the machine's load). */
 async function manyAvatars(browser, relay) {
   const cast = ['kamen.glb', 'valid_white_m_1_casual.plain.glb', 'robot_expressive.glb',
     'valid_asian_f_1_default.plain.glb'];
-  let one;
+  const counts = [1, 2, 4, 8];
+  const turn = counts.length;
+  const seen = new Map(counts.map((n) => [n, { fps: [] }]));
+  for (let round = 0; round < ROUNDS; round += 1) {
+    for (const n of [...counts.slice(round % turn), ...counts.slice(0, round % turn)]) {
+      const avatars = Array.from({ length: n }, (_, i) => cast[i % cast.length]);
+      const channel = `many${n}`;
+      const kamen = await openKamen(browser, relay, avatars, channel);
+      if (kamen.error) throw new Error(`kamen could not load ${avatars}: ${kamen.error}`);
+      const stopDriving = await drive(browser, relay, channel, kamen.page);
+      await sleep(1500);
+      const s = seen.get(n);
+      s.covered ??= await coverage(kamen.page, KAMEN_CAPTURE);
+      const run = await measure(kamen.page, () => window.kamen.frames, profile);
+      s.fps.push(run.fps);
+      s.cpu = run.cpuMsPerFrame;
+      ({ stageMs: s.stageMs, triangles: s.triangles } = await kamen.page.evaluate(() => ({
+        stageMs: { ...window.kamen.stage_ms }, triangles: window.kamen.triangles,
+      })));
+      await stopDriving();
+      await kamen.page.close();
+    }
+  }
+  const one = seen.get(1);
+  const oneMs = 1000 / median(one.fps);
   let failed = false;
-  for (const n of [1, 2, 4, 8]) {
-    const avatars = Array.from({ length: n }, (_, i) => cast[i % cast.length]);
-    const channel = `many${n}`;
-    const kamen = await openKamen(browser, relay, avatars, channel);
-    if (kamen.error) throw new Error(`kamen could not load ${avatars}: ${kamen.error}`);
-    const stopDriving = await drive(browser, relay, channel, kamen.page);
-    await sleep(1500);
-    const covered = await coverage(kamen.page, KAMEN_CAPTURE);
-    const runs = [];
-    for (let round = 0; round < ROUNDS; round += 1) runs.push(await measure(kamen.page, () => window.kamen.frames, profile));
-    const { stageMs, triangles } = await kamen.page.evaluate(() => ({
-      stageMs: { ...window.kamen.stage_ms }, triangles: window.kamen.triangles,
-    }));
-    await stopDriving();
-    await kamen.page.close();
-    const frameMs = 1000 / median(runs.map((r) => r.fps));
-    one ??= { frameMs, covered };
-    const timeRatio = frameMs / one.frameMs;
-    const coverageRatio = covered / one.covered;
+  for (const n of counts) {
+    const s = seen.get(n);
+    const frameMs = 1000 / median(s.fps);
+    const timeRatio = frameMs / oneMs;
+    const coverageRatio = s.covered / one.covered;
     // Frame time per covered pixel against one avatar's: at most 2× for 8 avatars.
     const perPixel = timeRatio / Math.max(coverageRatio, 1e-6);
     if (n === 8) failed = perPixel > 2;
     emit({
-      bench: 'animator_avatars', avatars: n, frame_ms: +frameMs.toFixed(1), coverage: +covered.toFixed(4),
+      bench: 'animator_avatars', avatars: n, frame_ms: +frameMs.toFixed(1), coverage: +s.covered.toFixed(4),
       frame_time_vs_one: +timeRatio.toFixed(2), coverage_vs_one: +coverageRatio.toFixed(2),
       frame_time_per_coverage_vs_one: +perPixel.toFixed(2), floor_for_8: 2.0,
-      cpu_ms_per_frame: runs[runs.length - 1].cpuMsPerFrame, kamen_stage_ms: stageMs,
-      triangles_drawn: triangles[0], triangles_full: triangles[1],
+      fps_by_round: s.fps.map((f) => +f.toFixed(2)),
+      cpu_ms_per_frame: s.cpu, kamen_stage_ms: s.stageMs,
+      triangles_drawn: s.triangles[0], triangles_full: s.triangles[1],
     });
   }
   return failed;
