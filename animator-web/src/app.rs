@@ -228,6 +228,7 @@ impl App {
     /// [`crate::gl::FrameGate`]).
     pub fn frame(&mut self) {
         if self.frame_gate.busy() {
+            self.stats.gated += 1;
             return;
         }
         let start = dom::now_ms();

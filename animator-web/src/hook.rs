@@ -44,6 +44,7 @@ fn state(app: &App) -> JsValue {
     let s = &app.stats;
     set(&hook, "fps", s.fps.into());
     set(&hook, "frames", (s.frames as f64).into());
+    set(&hook, "gated", (s.gated as f64).into());
     set(&hook, "messages", (s.messages as f64).into());
     set(&hook, "ignored", (s.ignored as f64).into());
     let connected =

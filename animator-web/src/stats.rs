@@ -44,6 +44,9 @@ impl std::ops::AddAssign for Triangles {
 #[derive(Default)]
 pub struct Stats {
     pub frames: u64,
+    /// Animation frames not drawn because the GPU had not finished the one before the last
+    /// (see `gl::FrameGate`).
+    pub gated: u64,
     pub messages: u64,
     /// Messages that were neither frames nor control messages (a `?ws=` server forwards
     /// anything), and why the last one was.

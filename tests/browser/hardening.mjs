@@ -225,6 +225,7 @@ test('without a frame limit the page keeps drawing: frames do not pile up in the
     await waitHook(page, () => window.kamen.levels >= 1, null, 60000);
     const stopDriving = await drive(uncapped.browser, relay, 'unthrottled', page);
     const rates = [];
+    const gated0 = await page.evaluate(() => window.kamen.gated);
     for (let i = 0; i < 8; i += 1) {
       const f0 = await page.evaluate(() => window.kamen.frames);
       const t0 = Date.now();
@@ -232,9 +233,12 @@ test('without a frame limit the page keeps drawing: frames do not pile up in the
       const f1 = await page.evaluate(() => window.kamen.frames);
       rates.push(((f1 - f0) * 1000) / (Date.now() - t0));
     }
-    console.log(JSON.stringify({ unthrottled: 'kamen.glb', frames_per_s: rates.map((r) => +r.toFixed(1)) }));
     const k = await hook(page);
+    const gated = k.gated - gated0;
+    console.log(JSON.stringify({ unthrottled: 'kamen.glb', frames_per_s: rates.map((r) => +r.toFixed(1)), gated }));
     assert.deepEqual(k.errors, []);
+    // And it is the gate that holds them back: animation frames come faster than the GPU draws.
+    assert.ok(gated > 0, 'no animation frame was held back by the frame gate');
     // Piling up shows as seconds of hundreds of frames the GPU has not drawn (190–320 against
     // its 6–15 here without the gate), then as the collapse (0.1–0.7 frames a second).
     const median = [...rates].sort((a, b) => a - b)[rates.length >> 1];
