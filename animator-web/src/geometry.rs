@@ -5,7 +5,7 @@
 use std::cell::{Cell, RefCell};
 use std::rc::Rc;
 
-use glam::{Mat4 as GMat4, Vec3 as GVec3};
+use glam::Mat4 as GMat4;
 use kamen_avatar::Morpher;
 use kamen_avatar::lod::LevelError;
 use three_d::context::{self as gl, HasContext};
@@ -73,17 +73,16 @@ impl SkinnedGeometry {
         prim: &kamen_avatar::model::Primitive,
         skin: Option<Rc<RefCell<SkinTexture>>>,
     ) -> Result<Self, String> {
-        let positions: Vec<[f32; 3]> = prim.positions.iter().map(|p| p.to_array()).collect();
-        let normals: Vec<[f32; 3]> = prim.normals.iter().map(|n| n.to_array()).collect();
         // v flipped, as three-d's textures are stored (see `GlTexture::color`).
         let uvs: Vec<[f32; 2]> = match &prim.uvs {
             Some(uvs) => uvs.iter().map(|[u, v]| [*u, 1.0 - *v]).collect(),
-            None => vec![[0.0, 0.0]; positions.len()],
+            None => vec![[0.0, 0.0]; prim.positions.len()],
         };
         let skin = skin.filter(|_| !prim.joints.is_empty());
         let array = gl::ARRAY_BUFFER;
-        let positions = GlBuffer::new(context, array, &positions, !prim.targets.is_empty())?;
-        let normals = GlBuffer::new(context, array, &normals, !prim.targets.is_empty())?;
+        let morphed = !prim.targets.is_empty();
+        let positions = GlBuffer::new(context, array, &prim.positions[..], morphed)?;
+        let normals = GlBuffer::new(context, array, &prim.normals[..], morphed)?;
         let mut attributes = vec![(
             crate::gl::UV,
             2,
@@ -181,11 +180,9 @@ impl SkinnedGeometry {
 
     /// Uploads the morphed vertices in `range` (only those changed since the last upload).
     pub fn set_morphed(&mut self, morpher: &Morpher, range: std::ops::Range<usize>) {
-        let as_arrays = |v: &[GVec3]| v.iter().map(|p| p.to_array()).collect::<Vec<[f32; 3]>>();
         self.positions
-            .write(range.start, &as_arrays(&morpher.positions[range.clone()]));
-        self.normals
-            .write(range.start, &as_arrays(&morpher.normals[range]));
+            .write(range.start, &morpher.positions[range.clone()]);
+        self.normals.write(range.start, &morpher.normals[range]);
     }
 
     fn chosen_indices(&self) -> &GlBuffer {
