@@ -8,7 +8,8 @@
 
 use glam::Vec3;
 use meshoptimizer_rs::{
-    Positions, SimplifyOptions, SimplifySettings, Workspace, simplify, simplify_scale,
+    Attributes, Positions, SimplifyOptions, SimplifySettings, Workspace, simplify_scale,
+    simplify_with_attributes,
 };
 use serde::{Deserialize, Serialize};
 
@@ -61,17 +62,28 @@ const MAX_LEVELS: usize = 4;
 /// Levels that move the surface by more than this share of the primitive's size are not built
 /// (at the smallest a head is drawn they would still show), which also bounds the search for
 /// each level's error.
-const MAX_ERROR_SHARE: f32 = 0.005;
+const MAX_ERROR_SHARE: f32 = 0.02;
+
+/// How much the normals and the texture coordinates weigh against the surface's movement when
+/// meshoptimizer picks the edges to collapse: a normal 0.1 (about 6°) from what the new
+/// triangles interpolate costs as much as moving the surface by 3 % of the primitive's size, a
+/// texture coordinate 0.01 off as much as 16 %. By position alone the crease of kamen.glb's
+/// closed lips, where the surface barely moves but the shading turns, was smoothed and smeared;
+/// without the texture coordinates the irises slid across the eyes.
+const NORMAL_WEIGHT: f32 = 0.3;
+const UV_WEIGHT: f32 = 16.0;
 
 /// How far, in screen pixels, a drawn level may stray from the full triangles.
 const MAX_PIXELS: f32 = 1.0;
 
 /// Coarser levels of a primitive's triangles, finest first, with their errors. Borders stay
 /// where they are (the lips, the eyelids, the edges of clothes: open edges that animation
-/// moves apart).
+/// moves apart), and edges across which the `normals` turn are collapsed last.
 /// `joints` and `weights` are the skinned vertices' (empty for a rigid primitive).
 pub fn levels(
     positions: &[Vec3],
+    normals: &[Vec3],
+    uvs: Option<&[[f32; 2]]>,
     indices: &[u32],
     joints: &[[u16; 4]],
     weights: &[[f32; 4]],
@@ -85,6 +97,26 @@ pub fn levels(
         return out;
     };
     let max_error = MAX_ERROR_SHARE * size;
+    // Normals, then texture coordinates where there are any, one record a vertex.
+    let uvs = uvs.filter(|uvs| uvs.len() == normals.len());
+    let width = if uvs.is_some() { 5 } else { 3 };
+    let mut records = Vec::with_capacity(normals.len() * width);
+    for (i, n) in normals.iter().enumerate() {
+        records.extend(n.to_array());
+        records.extend(uvs.map(|uvs| uvs[i]).into_iter().flatten());
+    }
+    let attribute_weights = [
+        NORMAL_WEIGHT,
+        NORMAL_WEIGHT,
+        NORMAL_WEIGHT,
+        UV_WEIGHT,
+        UV_WEIGHT,
+    ];
+    let Ok(attributes) = Attributes::from_interleaved(&records, positions.len(), width, width, 0)
+    else {
+        return out;
+    };
+    let facing = Facing::of(positions, indices);
     let mut workspace = Workspace::default();
     let mut count = indices.len();
     for _ in 0..MAX_LEVELS {
@@ -93,39 +125,90 @@ pub fn levels(
             target_error: f32::MAX,
             options: SimplifyOptions::LOCK_BORDER | SimplifyOptions::ERROR_ABSOLUTE,
         };
-        let Ok(level) = simplify(
+        let Ok(level) = simplify_with_attributes(
             indices,
             Positions::from_packed(&packed),
+            attributes,
+            &attribute_weights[..width],
+            None,
             settings,
             &mut workspace,
         ) else {
             break;
         };
         // Coarser levels only move the surface more: stop at the first past the limit, by
-        // meshoptimizer's estimate or by measure.
-        if level.indices.is_empty()
-            || level.indices.len() as f32 > count as f32 * MIN_GAIN
-            || level.error > max_error
-        {
+        // measure (meshoptimizer's estimate counts the normals too).
+        if level.indices.is_empty() || level.indices.len() as f32 > count as f32 * MIN_GAIN {
             break;
         }
-        let Some(deviations) = deviations(positions, indices, &level.indices, max_error) else {
+        let Some(deviations) = deviations(positions, &facing, indices, &level.indices, max_error)
+        else {
             break;
         };
         count = level.indices.len();
+        let error = level_error(&deviations, joints, weights);
+        // Each level is simplified from the full triangles, and one can stray less than the
+        // finer one before it: that one has more triangles and more error, and goes.
+        while out
+            .last()
+            .is_some_and(|l: &Level| l.error.whole > error.whole)
+        {
+            out.pop();
+        }
         out.push(Level {
             indices: level.indices,
-            error: level_error(&deviations, joints, weights),
+            error,
         });
     }
     out
 }
 
-/// How far each vertex of `original`'s triangles lies from the surface of `level`'s triangles
-/// (over the same `positions`), found through a uniform grid of the level's triangles; `None`
-/// where one lies `limit` or farther.
+/// The ways each vertex's triangles face (their normals by winding), for telling the side of
+/// a surface a vertex lies on.
+pub struct Facing {
+    /// Vertex `v`'s triangles' normals are `normals[start[v]..start[v + 1]]`.
+    start: Vec<u32>,
+    normals: Vec<Vec3>,
+}
+
+impl Facing {
+    pub fn of(positions: &[Vec3], indices: &[u32]) -> Facing {
+        let mut start = vec![0u32; positions.len() + 1];
+        for &v in indices {
+            start[v as usize + 1] += 1;
+        }
+        for v in 0..positions.len() {
+            start[v + 1] += start[v];
+        }
+        let mut filled = start.clone();
+        let mut normals = vec![Vec3::ZERO; indices.len()];
+        for t in indices.chunks_exact(3) {
+            let [a, b, c] = [0, 1, 2].map(|k| positions[t[k] as usize]);
+            let n = (b - a).cross(c - a);
+            for &v in t {
+                normals[filled[v as usize] as usize] = n;
+                filled[v as usize] += 1;
+            }
+        }
+        Facing { start, normals }
+    }
+
+    /// Whether a triangle with normal `n` faces the way one of vertex `v`'s triangles does: at
+    /// a fold both sides do, on one side of a thin sheet only that side.
+    pub fn agrees(&self, v: u32, n: Vec3) -> bool {
+        let range = self.start[v as usize] as usize..self.start[v as usize + 1] as usize;
+        self.normals[range].iter().any(|f| f.dot(n) > 0.0)
+    }
+}
+
+/// How far each vertex of `original`'s triangles lies from the part of `level`'s surface that
+/// faces its way (over the same `positions`, see [`Facing`]), found through a uniform grid of
+/// the level's triangles; `None` where one lies `limit` or farther. Facing matters where the
+/// surface folds or doubles (the corners of the lips, strands of hair): a level that lays one
+/// side onto the other still lies near every vertex, but shows the back where the front was.
 fn deviations(
     positions: &[Vec3],
+    facing: &Facing,
     original: &[u32],
     level: &[u32],
     limit: f32,
@@ -136,7 +219,7 @@ fn deviations(
     used.dedup();
     used.into_iter()
         .map(|v| {
-            let d = grid.distance(positions[v as usize], limit);
+            let d = grid.distance(positions[v as usize], |n| facing.agrees(v, n), limit);
             (d < limit).then_some((v, d))
         })
         .collect()
@@ -218,9 +301,10 @@ impl Grid {
         ((p - self.min) / self.cell).floor().as_ivec3().to_array()
     }
 
-    /// Distance from `p` to the nearest triangle (`limit` where none is nearer): the cells
-    /// within `r` of `p`'s, `r` doubling until the nearest found lies within the searched cube.
-    fn distance(&self, p: Vec3, limit: f32) -> f32 {
+    /// Distance from `p` to the nearest triangle whose normal `faces` accepts (`limit` where
+    /// none is nearer): the cells within `r` of `p`'s, `r` doubling until the nearest found lies
+    /// within the searched cube.
+    fn distance(&self, p: Vec3, faces: impl Fn(Vec3) -> bool, limit: f32) -> f32 {
         let c = self.at(p);
         let mut best = f32::INFINITY;
         let mut searched = -1;
@@ -236,7 +320,9 @@ impl Grid {
                         }
                         for &t in self.cells.get(&[x, y, z]).map_or(&[][..], Vec::as_slice) {
                             let [a, b, c] = self.triangles[t as usize];
-                            best = best.min(point_triangle_distance(p, a, b, c));
+                            if faces((b - a).cross(c - a)) {
+                                best = best.min(point_triangle_distance(p, a, b, c));
+                            }
                         }
                     }
                 }
@@ -252,38 +338,48 @@ impl Grid {
     }
 }
 
-/// Distance from `p` to the triangle `abc` (Ericson, Real-Time Collision Detection, 5.1.5:
-/// the closest point by Voronoi region).
+/// Distance from `p` to the triangle `abc`.
 pub fn point_triangle_distance(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> f32 {
+    let [u, v, w] = closest_on_triangle(p, a, b, c);
+    p.distance(a * u + b * v + c * w)
+}
+
+/// The point of the triangle `abc` closest to `p`, as weights of `a`, `b` and `c` (Ericson,
+/// Real-Time Collision Detection, 5.1.5: the closest point by Voronoi region).
+pub fn closest_on_triangle(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> [f32; 3] {
     let (ab, ac, ap) = (b - a, c - a, p - a);
     let (d1, d2) = (ab.dot(ap), ac.dot(ap));
     if d1 <= 0.0 && d2 <= 0.0 {
-        return p.distance(a);
+        return [1.0, 0.0, 0.0];
     }
     let bp = p - b;
     let (d3, d4) = (ab.dot(bp), ac.dot(bp));
     if d3 >= 0.0 && d4 <= d3 {
-        return p.distance(b);
+        return [0.0, 1.0, 0.0];
     }
     let vc = d1 * d4 - d3 * d2;
     if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        return p.distance(a + ab * (d1 / (d1 - d3)));
+        let t = d1 / (d1 - d3);
+        return [1.0 - t, t, 0.0];
     }
     let cp = p - c;
     let (d5, d6) = (ab.dot(cp), ac.dot(cp));
     if d6 >= 0.0 && d5 <= d6 {
-        return p.distance(c);
+        return [0.0, 0.0, 1.0];
     }
     let vb = d5 * d2 - d1 * d6;
     if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        return p.distance(a + ac * (d2 / (d2 - d6)));
+        let t = d2 / (d2 - d6);
+        return [1.0 - t, 0.0, t];
     }
     let va = d3 * d6 - d5 * d4;
     if va <= 0.0 && d4 - d3 >= 0.0 && d5 - d6 >= 0.0 {
-        return p.distance(b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6))));
+        let t = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return [0.0, 1.0 - t, t];
     }
     let denom = 1.0 / (va + vb + vc);
-    p.distance(a + ab * (vb * denom) + ac * (vc * denom))
+    let (v, w) = (vb * denom, vc * denom);
+    [1.0 - v - w, v, w]
 }
 
 /// The level to draw, given the levels' errors and where the primitive is drawn (screen pixels
@@ -313,7 +409,16 @@ impl AvatarLevels {
             .map(|m| {
                 m.primitives
                     .iter()
-                    .map(|p| levels(&p.positions, &p.indices, &p.joints, &p.weights))
+                    .map(|p| {
+                        levels(
+                            &p.positions,
+                            &p.normals,
+                            p.uvs.as_deref(),
+                            &p.indices,
+                            &p.joints,
+                            &p.weights,
+                        )
+                    })
                     .collect()
             })
             .collect();
