@@ -78,7 +78,8 @@ const MAX_PIXELS: f32 = 1.0;
 
 /// Coarser levels of a primitive's triangles, finest first, with their errors. Borders stay
 /// where they are (the lips, the eyelids, the edges of clothes: open edges that animation
-/// moves apart), and edges across which the `normals` turn are collapsed last.
+/// moves apart), and edges across which the `normals` turn or the `uvs` (texture coordinates)
+/// change are collapsed last.
 /// `joints` and `weights` are the skinned vertices' (empty for a rigid primitive).
 pub fn levels(
     positions: &[Vec3],
@@ -136,8 +137,9 @@ pub fn levels(
         ) else {
             break;
         };
-        // Coarser levels only move the surface more: stop at the first past the limit, by
-        // measure (meshoptimizer's estimate counts the normals too).
+        // Stop where halving no longer pays, or (below) at the first level past the limit by
+        // measure — meshoptimizer's estimate counts the normals and texture coordinates too;
+        // coarser levels mostly stray further.
         if level.indices.is_empty() || level.indices.len() as f32 > count as f32 * MIN_GAIN {
             break;
         }
