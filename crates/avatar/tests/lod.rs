@@ -45,17 +45,15 @@ fn measure(positions: &[Vec3], normals: &[Vec3], original: &[u32], level: &Level
         let p = positions[v as usize];
         let (distance, nearest) = tris
             .iter()
-            .filter(|t| {
+            .filter_map(|t| {
                 let [a, b, c] = t.map(|i| positions[i as usize]);
-                facing.agrees(v, (b - a).cross(c - a))
-            })
-            .map(|t| {
-                let [a, b, c] = t.map(|i| positions[i as usize]);
-                let weights = lod::closest_on_triangle(p, a, b, c);
-                (
-                    p.distance(a * weights[0] + b * weights[1] + c * weights[2]),
-                    (t, weights),
-                )
+                facing.agrees(v, (b - a).cross(c - a)).then(|| {
+                    let weights = lod::closest_on_triangle(p, a, b, c);
+                    (
+                        p.distance(a * weights[0] + b * weights[1] + c * weights[2]),
+                        (t, weights),
+                    )
+                })
             })
             .min_by(|x, y| x.0.total_cmp(&y.0))
             .expect("a level faces every way its vertices do");
@@ -149,6 +147,11 @@ fn check(name: &str, avatar: &Avatar, shading_limit: Option<f32>) -> [usize; 4] 
                     normal_degrees,
                     all,
                 } = measure(&prim.positions, &prim.normals, &prim.indices, level);
+                assert!(
+                    measured <= level.error.whole + 1e-6,
+                    "{name}: {measured} > {}",
+                    level.error.whole
+                );
                 let shading = Percentiles::of(normal_degrees);
                 println!(
                     "{name}: mesh {m} primitive {p}, {} of {} triangles, {:.2} mm off: normals \
