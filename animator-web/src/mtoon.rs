@@ -506,7 +506,11 @@ impl Material for MToonPass<'_> {
                 defines.push_str(&format!("#define {define}\n"));
             }
         }
-        format!("{defines}{}", include_str!("shaders/mtoon.frag"))
+        format!(
+            "{defines}{}{}",
+            crate::surface::SRGB_CURVE,
+            include_str!("shaders/mtoon.frag")
+        )
     }
 
     fn id(&self) -> EffectMaterialId {

@@ -231,7 +231,8 @@ pub const TONE_MAPPING: ToneMapping = ToneMapping::Aces;
 /// five specular models and three tone curves. The page uses one of each, so they become
 /// constants here, which the shader compiler folds away; "none" (what three-d asks for when
 /// drawing into an intermediate target) stays a test of the uniform. On the low-poly bench
-/// avatar alone in SwiftShader: 28 → 49 frames/s. The text matched is three-d 0.19.0's (pinned
+/// avatar alone in SwiftShader: 28 → 49 frames/s. The same pixels pay for sRGB's `pow()`: its
+/// curve becomes square roots (shaders/srgb.glsl). The text matched is three-d 0.19.0's (pinned
 /// in Cargo.toml); if it changes, the shader is left as it is and the page says so once.
 fn specialized(source: String) -> String {
     let lighting = format!("const uint lightingModel = {LIGHTING_MODEL_ID}u;");
@@ -239,7 +240,8 @@ fn specialized(source: String) -> String {
         "uniform uint toneMappingType;\nconst uint toneMappingBuiltIn = {}u;",
         TONE_MAPPING as u32
     );
-    let switches: [(&str, &str); 9] = [
+    let srgb = format!("{SRGB_CURVE}\nvec3 color_mapping(vec3 color) {{");
+    let switches: [(&str, &str); 11] = [
         ("uniform uint lightingModel;", &lighting),
         ("uniform uint toneMappingType;", &tone),
         (
@@ -265,6 +267,12 @@ fn specialized(source: String) -> String {
         // kamen's vertex shader writes no vertex colours (always white): one varying less to
         // interpolate per pixel.
         ("in vec4 col;", "const vec4 col = vec4(1.0);"),
+        // sRGB's curve without pow() (see shaders/srgb.glsl).
+        ("vec3 color_mapping(vec3 color) {", &srgb),
+        (
+            "vec3 hi = ap1 * pow(color, ginv) - a;",
+            "vec3 hi = srgb_curve(color);",
+        ),
     ];
     let mut out = source;
     for (from, to) in switches {
@@ -278,6 +286,7 @@ fn specialized(source: String) -> String {
         "uniform uint lightingModel",
         "toneMappingType == 1u",
         "ColorMappingType == 1u",
+        "pow(color, ginv)",
     ];
     if unspecialized.iter().any(|s| out.contains(s)) {
         warn_unspecialized();
@@ -285,12 +294,15 @@ fn specialized(source: String) -> String {
     out
 }
 
+/// sRGB's encoding curve, shared by the materials' shaders and MToon's.
+pub const SRGB_CURVE: &str = include_str!("shaders/srgb.glsl");
+
 fn warn_unspecialized() {
     static WARNED: std::sync::Once = std::sync::Once::new();
     WARNED.call_once(|| {
         web_sys::console::warn_1(
-            &"kamen: three-d's material shaders changed: their lighting and tone-mapping \
-              switches are not specialised (slower on software GL)"
+            &"kamen: three-d's material shaders changed: their lighting, tone-mapping and \
+              sRGB code is not specialised (slower on software GL)"
                 .into(),
         );
     });

@@ -1,7 +1,8 @@
 // MToon, as three-vrm 3.5's mtoon.frag computes it (three.js r171 lighting, no shadows), in
 // world space: UV animation, lit and shade colours and textures, toon shading with shift and
 // toony, normal map (tangent frame from derivatives), rim (parametric, lighting mix, multiply
-// texture), MatCap, emission, the outline pass's colour; linear light, sRGB out.
+// texture), MatCap, emission, the outline pass's colour; linear light, sRGB out (srgb.glsl's
+// curve, prepended by mtoon.rs).
 // Textures are sampled in glTF's UV convention (v down, no flip); colour textures are sRGB
 // textures decoded by the GPU before filtering, as three.js's are.
 
@@ -103,7 +104,7 @@ mat3 tangentFrame(vec3 eyePos, vec3 surfNorm, vec2 uv) {
 }
 
 vec3 srgbEncode(vec3 c) {
-    return mix(pow(c, vec3(0.41666)) * 1.055 - vec3(0.055), c * 12.92, vec3(lessThanEqual(c, vec3(0.0031308))));
+    return mix(srgb_curve(c), c * 12.92, vec3(lessThanEqual(c, vec3(0.0031308))));
 }
 
 void main() {
