@@ -60,6 +60,8 @@ pub struct SkinnedGeometry {
     /// The index buffer the vertex array holds now.
     bound_indices: Cell<gl::Buffer>,
     pub skin: Option<Rc<RefCell<SkinTexture>>>,
+    /// Joint slots the vertex shader blends (`Primitive::influences`; 0 when rigid).
+    influences: u8,
     /// World matrix of unskinned primitives (skinned ones are placed by their joints), and the
     /// matrix for its normals.
     model: [f32; 16],
@@ -79,6 +81,7 @@ impl SkinnedGeometry {
             None => vec![[0.0, 0.0]; prim.positions.len()],
         };
         let skin = skin.filter(|_| !prim.joints.is_empty());
+        let influences = if skin.is_some() { prim.influences() } else { 0 };
         let array = gl::ARRAY_BUFFER;
         let morphed = !prim.targets.is_empty();
         let positions = GlBuffer::new(context, array, &prim.positions[..], morphed)?;
@@ -134,6 +137,7 @@ impl SkinnedGeometry {
             levels: Vec::new(),
             level: Cell::new(None),
             skin,
+            influences,
             model: GMat4::IDENTITY.to_cols_array(),
             normal_matrix: glam::Mat3::IDENTITY.to_cols_array(),
         })
@@ -208,17 +212,16 @@ impl SkinnedGeometry {
 
     /// The vertex shader's text (three-d's header is added by whoever links it).
     pub fn vertex_shader_source(&self) -> String {
-        let skin = if self.skin.is_some() {
-            "#define USE_SKIN\n"
-        } else {
-            ""
+        let skin = match self.influences {
+            0 => String::new(),
+            n => format!("#define USE_SKIN\n#define SKIN_INFLUENCES {n}\n"),
         };
         format!("{skin}{}", include_str!("shaders/skinned.vert"))
     }
 
-    /// Which vertex shader variant it needs.
+    /// Which vertex shader variant it needs: the joint slots it blends (0 when rigid).
     pub fn variant(&self) -> u16 {
-        self.skin.is_some() as u16
+        self.influences.into()
     }
 
     /// Draws with one of kamen's programs, `program` already in use.

@@ -1,6 +1,6 @@
-// kamen's avatar vertex shader: linear blend skinning with joint matrices read from a float
-// texture (4 texels per joint, jointsPerRow joints per row), over CPU-morphed positions and
-// normals.
+// kamen's avatar vertex shader: linear blend skinning of the joint slots the primitive weighs,
+// with joint matrices read from a float texture (4 texels per joint, jointsPerRow joints per
+// row), over CPU-morphed positions and normals.
 // Outputs what three-d's materials read (pos, nor, uvs, col; col is white, and surface.rs
 // builds it into their shaders as a constant). Attribute locations are fixed (gl.rs), so one
 // vertex array per primitive serves every program.
@@ -53,10 +53,16 @@ void main() {
 #ifdef USE_SKIN
     // Joints place skinned vertices in the world (glTF ignores the mesh node's transform);
     // normals turn with the same matrix (joints are not sheared).
-    mat4 toWorld = joint_weights.x * jointMatrix(joint_indices.x)
-                 + joint_weights.y * jointMatrix(joint_indices.y)
-                 + joint_weights.z * jointMatrix(joint_indices.z)
-                 + joint_weights.w * jointMatrix(joint_indices.w);
+    // Only the slots the primitive weighs (SKIN_INFLUENCES: 1, 2 or 4; see
+    // kamen_avatar's Primitive::influences): the others would add 0 · M, exactly nothing.
+    mat4 toWorld = joint_weights.x * jointMatrix(joint_indices.x);
+#if SKIN_INFLUENCES > 1
+    toWorld += joint_weights.y * jointMatrix(joint_indices.y);
+#endif
+#if SKIN_INFLUENCES > 2
+    toWorld += joint_weights.z * jointMatrix(joint_indices.z)
+             + joint_weights.w * jointMatrix(joint_indices.w);
+#endif
     vec3 worldNormal = mat3(toWorld) * normal;
 #else
     mat4 toWorld = modelMatrix;

@@ -59,6 +59,26 @@ pub struct Primitive {
     pub targets: Vec<Arc<MorphTarget>>,
 }
 
+impl Primitive {
+    /// How many of the four joint slots a skinning shader must blend for every vertex to come
+    /// out as with all four: up to the last slot any vertex gives a non-zero weight (1, 2 or 4;
+    /// 3 is rounded up to 4, the shader's other variant), 0 if unskinned. Most primitives of
+    /// real avatars need fewer than four (kamen.glb's none more than 2; VALID's hair and eyes
+    /// 1), and a software renderer pays for every joint matrix it reads per vertex.
+    pub fn influences(&self) -> u8 {
+        if self.joints.is_empty() {
+            return 0;
+        }
+        let used = self
+            .weights
+            .iter()
+            .filter_map(|w| w.iter().rposition(|&x| x != 0.0))
+            .max()
+            .map_or(1, |last| last + 1);
+        if used == 3 { 4 } else { used as u8 }
+    }
+}
+
 /// A glTF mesh: primitives sharing one set of morph weights.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Mesh {

@@ -728,3 +728,63 @@ fn name_normalization() {
     );
     assert_eq!(normalize_morph_name("blendShape1.jawOpen"), "jawopen");
 }
+
+/// The joint slots a skinning shader must blend: up to the last one any vertex weighs (a
+/// weight in `.y` alone still needs two), on the shared avatars as read from their files.
+#[test]
+fn influences_count_up_to_the_last_weighted_joint_slot() {
+    let kamen =
+        load_file(&kamen_testdata::workspace_root().join("assets/avatars/kamen.glb")).unwrap();
+    let of = |a: &Avatar| -> Vec<u8> {
+        a.meshes
+            .iter()
+            .flat_map(|m| &m.primitives)
+            .map(|p| p.influences())
+            .collect()
+    };
+    let kamen_influences = of(&kamen);
+    assert!(
+        kamen_influences.iter().all(|&n| n == 1 || n == 2),
+        "{kamen_influences:?}"
+    );
+    assert!(kamen_influences.contains(&2), "{kamen_influences:?}");
+    let valid = load_file(&kamen_testdata::avatar_path(
+        "valid_white_m_1_casual.plain.glb",
+    ))
+    .unwrap();
+    // The body blends four joints; hair, eyes and brows follow one.
+    let valid_influences = of(&valid);
+    assert_eq!(
+        valid_influences.iter().filter(|&&n| n == 4).count(),
+        1,
+        "{valid_influences:?}"
+    );
+    assert!(
+        valid_influences.iter().filter(|&&n| n == 1).count() >= 4,
+        "{valid_influences:?}"
+    );
+    // Checked against every vertex: no primitive has a weight past its count.
+    for p in valid
+        .meshes
+        .iter()
+        .chain(&kamen.meshes)
+        .flat_map(|m| &m.primitives)
+    {
+        let n = p.influences() as usize;
+        assert!(
+            p.weights
+                .iter()
+                .all(|w| w[n.min(4)..].iter().all(|&x| x == 0.0))
+        );
+    }
+    // A weight in the second slot alone needs two; three rounds up to the shader's four.
+    let mut p = kamen.meshes[0].primitives[0].clone();
+    let slots =
+        |w: [f32; 4]| -> std::sync::Arc<[[f32; 4]]> { vec![[1.0, 0.0, 0.0, 0.0], w].into() };
+    p.weights = slots([0.0, 1.0, 0.0, 0.0]);
+    assert_eq!(p.influences(), 2);
+    p.weights = slots([0.5, 0.0, 0.5, 0.0]);
+    assert_eq!(p.influences(), 4);
+    p.joints = Vec::new().into();
+    assert_eq!(p.influences(), 0);
+}
