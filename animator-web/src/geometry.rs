@@ -12,7 +12,7 @@ use three_d::context::{self as gl, HasContext};
 use three_d::*;
 
 use crate::gl::{GlBuffer, GlProgram, GlState, GlTexture, JOINT_UNIT, Value};
-use crate::joints::JointTexture;
+use crate::joints::{JointTexture, TEXELS_PER_JOINT};
 use crate::stats::Triangles;
 
 /// Joint matrices of one skin, on the GPU once per frame, shared by every primitive it deforms.
@@ -34,8 +34,8 @@ impl SkinTexture {
     /// Uploads this frame's joint matrices (between frames: see [`GlState::forget`]).
     pub fn upload(&mut self, joints: impl Iterator<Item = GMat4>) {
         for (j, m) in joints.enumerate() {
-            for c in 0..4 {
-                self.texels[self.layout.texel(j, c)] = m.col(c).to_array();
+            for r in 0..TEXELS_PER_JOINT {
+                self.texels[self.layout.texel(j, r)] = m.row(r).to_array();
             }
         }
         self.texture

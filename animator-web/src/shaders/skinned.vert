@@ -1,5 +1,5 @@
 // kamen's avatar vertex shader: linear blend skinning of the joint slots the primitive weighs,
-// with joint matrices read from a float texture (4 texels per joint, jointsPerRow joints per
+// with joint matrices read from a float texture (3 texels per joint, jointsPerRow joints per
 // row), over CPU-morphed positions and normals.
 // Outputs what three-d's materials read (pos, nor, uvs, col; col is white, and surface.rs
 // builds it into their shaders as a constant). Attribute locations are fixed (gl.rs), so one
@@ -19,14 +19,15 @@ layout(location = 4) in vec4 joint_weights;
 uniform sampler2D jointTexture;
 uniform int jointsPerRow;
 
+// A joint's matrix from the first three of its rows (joints.rs: the fourth is 0 0 0 1).
 mat4 jointMatrix(float index) {
     int joint = int(index + 0.5);
-    ivec2 at = ivec2((joint % jointsPerRow) * 4, joint / jointsPerRow);
-    return mat4(
+    ivec2 at = ivec2((joint % jointsPerRow) * 3, joint / jointsPerRow);
+    return transpose(mat4(
         texelFetch(jointTexture, at, 0),
         texelFetch(jointTexture, at + ivec2(1, 0), 0),
         texelFetch(jointTexture, at + ivec2(2, 0), 0),
-        texelFetch(jointTexture, at + ivec2(3, 0), 0));
+        vec4(0.0, 0.0, 0.0, 1.0)));
 }
 #endif
 
