@@ -771,11 +771,7 @@ fn influences_count_up_to_the_last_weighted_joint_slot() {
         .flat_map(|m| &m.primitives)
     {
         let n = p.influences() as usize;
-        assert!(
-            p.weights
-                .iter()
-                .all(|w| w[n.min(4)..].iter().all(|&x| x == 0.0))
-        );
+        assert!(p.weights.iter().all(|w| w[n..].iter().all(|&x| x == 0.0)));
     }
     // A weight in the second slot alone needs two; three rounds up to the shader's four.
     let mut p = kamen.meshes[0].primitives[0].clone();
