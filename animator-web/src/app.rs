@@ -224,12 +224,12 @@ impl App {
         Ok(app)
     }
 
-    /// One animation frame (skipped while the GPU still draws the last one: see
-    /// [`crate::gl::FrameGate`]).
-    pub fn frame(&mut self) {
-        if self.frame_gate.busy() {
+    /// One frame; `false` when it was skipped because the GPU still draws the frames before
+    /// (see [`crate::gl::FrameGate`]).
+    pub fn frame(&mut self) -> bool {
+        if self.frame_gate.busy(dom::now_ms()) {
             self.stats.gated += 1;
-            return;
+            return false;
         }
         let start = dom::now_ms();
         self.stats.frame_started(start, start - self.last_frame_ms);
@@ -270,6 +270,7 @@ impl App {
 
         self.show_messages();
         self.stats.stages.total.add(dom::now_ms() - start);
+        true
     }
 
     /// Files dropped on the page replace the avatars; `kamenAdd(url)` adds one.

@@ -518,48 +518,49 @@ impl DrawCache {
 /// frames up, each showing an older pose — in headless Chromium without a frame limit kamen.glb
 /// went from 300 frames/s to under 1 within seconds, and the page died. Not one frame: a fence's
 /// status reaches the page a frame late, so at the display's rate every other frame was skipped.
+/// While it holds a frame back the page waits on timers, not animation frames (see `lib.rs`).
 pub struct FrameGate {
     context: Context,
     /// Fences after the frames still queued, oldest first.
     fences: RefCell<std::collections::VecDeque<gl::Fence>>,
-    /// Animation frames skipped in a row waiting for the oldest.
-    waited: Cell<u32>,
+    /// When the oldest fence was first found unfinished (page clock, ms).
+    waiting_since: Cell<Option<f64>>,
 }
 
 impl FrameGate {
     const IN_FLIGHT: usize = 2;
-    /// Animation frames (about 1 s) after which a fence still not signalled is dropped (a lost
-    /// context never signals it).
-    const PATIENCE: u32 = 60;
+    /// How long a fence may stay unsignalled before it is dropped (a lost context never
+    /// signals it).
+    const PATIENCE_MS: f64 = 1000.0;
 
     pub fn new(context: &Context) -> FrameGate {
         FrameGate {
             context: context.clone(),
             fences: RefCell::default(),
-            waited: Cell::new(0),
+            waiting_since: Cell::new(None),
         }
     }
 
-    /// Whether the GPU still has as many frames queued as allowed (the page should skip this
-    /// one).
-    pub fn busy(&self) -> bool {
+    /// Whether the GPU still has as many frames queued as allowed at `now_ms` (the page should
+    /// not draw yet).
+    pub fn busy(&self, now_ms: f64) -> bool {
         let mut fences = self.fences.borrow_mut();
         // SAFETY: the fences are this gate's own; their status is read without waiting.
         let done = |f: gl::Fence| unsafe { self.context.get_sync_status(f) } == gl::SIGNALED;
         while let Some(&oldest) = fences.front() {
-            if !done(oldest) && self.waited.get() < Self::PATIENCE {
-                break;
+            if !done(oldest) {
+                let since = self.waiting_since.get().unwrap_or(now_ms);
+                self.waiting_since.set(Some(since));
+                if now_ms - since < Self::PATIENCE_MS {
+                    break;
+                }
             }
             // SAFETY: as above.
             unsafe { self.context.delete_sync(oldest) };
             fences.pop_front();
-            self.waited.set(0);
+            self.waiting_since.set(None);
         }
-        let busy = fences.len() >= Self::IN_FLIGHT;
-        if busy {
-            self.waited.set(self.waited.get() + 1);
-        }
-        busy
+        fences.len() >= Self::IN_FLIGHT
     }
 
     /// Marks the end of a frame's commands.

@@ -327,8 +327,9 @@ impl GpuAvatar {
         scene: &SceneLights,
     ) -> Triangles {
         // In the order sorted at creation, but the opaque draws nearest first, as three.js
-        // orders them: a software rasterizer (SwiftShader) skips the hidden fragments of later
-        // draws by their depth, so a face drawn before the head behind it saves shading.
+        // orders them: a GPU rejects the hidden fragments of later draws by depth before
+        // shading them, so a face drawn before the head behind it saves shading. (SwiftShader
+        // does not: it tests depth after the fragment shader, whatever the order; see README.)
         // MToon outlines right after their surfaces.
         let placed: Vec<Placed> = self.draws.iter().map(|d| self.placed(d)).collect();
         let view_projection =

@@ -51,6 +51,9 @@ mod web {
 
     type Frame = Closure<dyn FnMut()>;
 
+    /// How long the page waits before asking again whether the GPU is free.
+    const POLL_MS: i32 = 2;
+
     /// Entry point, called by index.html once the module is ready (not on instantiation: the
     /// avatar loader worker instantiates the same module and must not start a page).
     #[wasm_bindgen]
@@ -78,13 +81,25 @@ mod web {
             }
         };
         crate::hook::install(&app);
-        // requestAnimationFrame loop: each frame schedules the next.
+        // Each animation frame draws and asks for the next. While the GPU is busy (the frame
+        // gate), the page tries again on a short timer instead and draws as soon as it is
+        // free: an animation frame that draws nothing still costs the browser a composite of
+        // the whole page (on software GL without a frame limit, kamen.glb waited 9 animation
+        // frames per frame drawn, and the GPU process spent more than half its time on them).
         let tick: Rc<RefCell<Option<Frame>>> = Rc::new(RefCell::new(None));
         let next = tick.clone();
         *tick.borrow_mut() = Some(Closure::new(move || {
-            app.borrow_mut().frame();
+            let drawn = app.borrow_mut().frame();
             if let Some(cb) = next.borrow().as_ref() {
-                let _ = dom::window().request_animation_frame(cb.as_ref().unchecked_ref());
+                let window = dom::window();
+                let _ = if drawn {
+                    window.request_animation_frame(cb.as_ref().unchecked_ref())
+                } else {
+                    window.set_timeout_with_callback_and_timeout_and_arguments_0(
+                        cb.as_ref().unchecked_ref(),
+                        POLL_MS,
+                    )
+                };
             }
         }));
         if let Some(cb) = tick.borrow().as_ref() {
