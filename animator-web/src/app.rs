@@ -227,11 +227,11 @@ impl App {
     /// One frame; `false` when it was skipped because the GPU still draws the frames before
     /// (see [`crate::gl::FrameGate`]).
     pub fn frame(&mut self) -> bool {
-        if self.frame_gate.busy(dom::now_ms()) {
+        let start = dom::now_ms();
+        if self.frame_gate.busy(start) {
             self.stats.gated += 1;
             return false;
         }
-        let start = dom::now_ms();
         self.stats.frame_started(start, start - self.last_frame_ms);
         self.last_frame_ms = start;
 
