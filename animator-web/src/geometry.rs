@@ -3,15 +3,16 @@
 //! detail, and its draw through kamen's programs or, for MToon, through three-d's.
 
 use std::cell::{Cell, RefCell};
+use std::ops::Range;
 use std::rc::Rc;
 
 use glam::Mat4 as GMat4;
-use kamen_avatar::Morpher;
 use kamen_avatar::lod::LevelError;
+use kamen_avatar::{CopyRing, Morpher};
 use three_d::context::{self as gl, HasContext};
 use three_d::*;
 
-use crate::gl::{GlBuffer, GlProgram, GlState, GlTexture, JOINT_UNIT, Value};
+use crate::gl::{FrameGate, GlBuffer, GlProgram, GlState, GlTexture, JOINT_UNIT, Value};
 use crate::joints::{JointTexture, TEXELS_PER_JOINT};
 use crate::stats::Triangles;
 
@@ -46,10 +47,10 @@ impl SkinTexture {
 /// Linear blend skinning over CPU-morphed positions and normals.
 pub struct SkinnedGeometry {
     pub context: Context,
-    vertex_array: gl::VertexArray,
-    positions: GlBuffer,
-    normals: GlBuffer,
-    /// Read by the GPU through the vertex array only; kept for their lifetime.
+    /// One copy of the vertices, or, when morphed, [`MORPHED_COPIES`] written in turn.
+    copies: Vec<VertexCopy>,
+    ring: CopyRing,
+    /// Read by the GPU through the vertex arrays only; kept for their lifetime.
     _attributes: Vec<GlBuffer>,
     indices: GlBuffer,
     /// Coarser triangles over the same vertices and their errors in the mesh's units (see
@@ -57,8 +58,6 @@ pub struct SkinnedGeometry {
     /// for this frame's draw.
     levels: Vec<(GlBuffer, LevelError)>,
     level: Cell<Option<usize>>,
-    /// The index buffer the vertex array holds now.
-    bound_indices: Cell<gl::Buffer>,
     pub skin: Option<Rc<RefCell<SkinTexture>>>,
     /// Joint slots the vertex shader blends (`Primitive::influences`; 0 when rigid).
     influences: u8,
@@ -66,6 +65,23 @@ pub struct SkinnedGeometry {
     /// matrix for its normals.
     model: [f32; 16],
     normal_matrix: [f32; 9],
+}
+
+/// How many copies of a morphed primitive's positions and normals there are: one more than the
+/// frames the GPU may still be reading (`FrameGate::IN_FLIGHT`), so that each frame's morphs go
+/// into a copy no queued frame reads. Chromium's GL (ANGLE, on Vulkan) handles a write into a
+/// buffer a queued frame still reads by moving the buffer to new memory and copying what the
+/// write leaves, or by staging the write and copying it on the GPU; with 8 avatars that cost the
+/// GPU process about 40 ms a frame.
+const MORPHED_COPIES: usize = FrameGate::IN_FLIGHT + 1;
+
+/// Positions and normals in a vertex array with the primitive's other attributes.
+struct VertexCopy {
+    vertex_array: gl::VertexArray,
+    positions: GlBuffer,
+    normals: GlBuffer,
+    /// The index buffer the vertex array holds now.
+    bound_indices: Cell<gl::Buffer>,
 }
 
 impl SkinnedGeometry {
@@ -84,8 +100,6 @@ impl SkinnedGeometry {
         let influences = if skin.is_some() { prim.influences() } else { 0 };
         let array = gl::ARRAY_BUFFER;
         let morphed = !prim.targets.is_empty();
-        let positions = GlBuffer::new(context, array, &prim.positions[..], morphed)?;
-        let normals = GlBuffer::new(context, array, &prim.normals[..], morphed)?;
         let mut attributes = vec![(
             crate::gl::UV,
             2,
@@ -105,34 +119,42 @@ impl SkinnedGeometry {
             ));
         }
         let indices = GlBuffer::new(context, gl::ELEMENT_ARRAY_BUFFER, &prim.indices, false)?;
-        // SAFETY: a new vertex array over buffers this geometry owns.
-        let vertex_array = unsafe {
-            let vao = context.create_vertex_array()?;
-            context.bind_vertex_array(Some(vao));
-            let pointers = [
-                (crate::gl::POSITION, 3, &positions),
-                (crate::gl::NORMAL, 3, &normals),
-            ];
-            for (location, size, buffer) in pointers
-                .into_iter()
-                .chain(attributes.iter().map(|(l, s, b)| (*l, *s, b)))
-            {
-                context.bind_buffer(array, Some(buffer.id));
-                context.enable_vertex_attrib_array(location);
-                context.vertex_attrib_pointer_f32(location, size, gl::FLOAT, false, 0, 0);
-            }
-            context.bind_buffer(array, None);
-            context.bind_buffer(gl::ELEMENT_ARRAY_BUFFER, Some(indices.id));
-            context.bind_vertex_array(None);
-            vao
-        };
+        let copies = (0..if morphed { MORPHED_COPIES } else { 1 })
+            .map(|_| {
+                let positions = GlBuffer::new(context, array, &prim.positions[..], morphed)?;
+                let normals = GlBuffer::new(context, array, &prim.normals[..], morphed)?;
+                let pointers = [
+                    (crate::gl::POSITION, 3, &positions),
+                    (crate::gl::NORMAL, 3, &normals),
+                ];
+                let others = attributes.iter().map(|(l, s, b)| (*l, *s, b));
+                // SAFETY: a new vertex array over buffers this geometry owns.
+                let vertex_array = unsafe {
+                    let vao = context.create_vertex_array()?;
+                    context.bind_vertex_array(Some(vao));
+                    for (location, size, buffer) in pointers.into_iter().chain(others) {
+                        context.bind_buffer(array, Some(buffer.id));
+                        context.enable_vertex_attrib_array(location);
+                        context.vertex_attrib_pointer_f32(location, size, gl::FLOAT, false, 0, 0);
+                    }
+                    context.bind_buffer(array, None);
+                    context.bind_buffer(gl::ELEMENT_ARRAY_BUFFER, Some(indices.id));
+                    context.bind_vertex_array(None);
+                    vao
+                };
+                Ok(VertexCopy {
+                    vertex_array,
+                    positions,
+                    normals,
+                    bound_indices: Cell::new(indices.id),
+                })
+            })
+            .collect::<Result<Vec<_>, String>>()?;
         Ok(SkinnedGeometry {
             context: context.clone(),
-            vertex_array,
-            positions,
-            normals,
+            ring: CopyRing::new(copies.len()),
+            copies,
             _attributes: attributes.into_iter().map(|(_, _, b)| b).collect(),
-            bound_indices: Cell::new(indices.id),
             indices,
             levels: Vec::new(),
             level: Cell::new(None),
@@ -161,11 +183,13 @@ impl SkinnedGeometry {
             .collect::<Result<_, _>>()?;
         // The full triangles back in the vertex array before any earlier level goes.
         self.level.set(None);
-        // SAFETY: the vertex array is this geometry's own; none is left bound.
-        unsafe {
-            self.context.bind_vertex_array(Some(self.vertex_array));
-            self.select_indices();
-            self.context.bind_vertex_array(None);
+        for copy in &self.copies {
+            // SAFETY: the vertex array is this geometry's own; none is left bound.
+            unsafe {
+                self.context.bind_vertex_array(Some(copy.vertex_array));
+                self.select_indices(copy);
+                self.context.bind_vertex_array(None);
+            }
         }
         self.levels = levels;
         Ok(())
@@ -182,11 +206,19 @@ impl SkinnedGeometry {
         }
     }
 
-    /// Uploads the morphed vertices in `range` (only those changed since the last upload).
-    pub fn set_morphed(&mut self, morpher: &Morpher, range: std::ops::Range<usize>) {
-        self.positions
-            .write(range.start, &morpher.positions[range.clone()]);
-        self.normals.write(range.start, &morpher.normals[range]);
+    /// Uploads the morphed vertices in `range` (those changed since the last upload) into the
+    /// next copy, with what changed since that copy was last written, and draws from it.
+    pub fn set_morphed(&mut self, morpher: &Morpher, range: Range<usize>) {
+        let stale = self.ring.advance(range);
+        let copy = &self.copies[self.ring.current()];
+        copy.positions
+            .write(stale.start, &morpher.positions[stale.clone()]);
+        copy.normals.write(stale.start, &morpher.normals[stale]);
+    }
+
+    /// The copy this frame draws from.
+    fn current(&self) -> &VertexCopy {
+        &self.copies[self.ring.current()]
     }
 
     fn chosen_indices(&self) -> &GlBuffer {
@@ -196,16 +228,17 @@ impl SkinnedGeometry {
         }
     }
 
-    /// Puts this frame's level in the vertex array, which is bound; returns its index count.
-    fn select_indices(&self) -> u32 {
+    /// Puts this frame's level in `copy`'s vertex array, which is bound; returns its index
+    /// count.
+    fn select_indices(&self, copy: &VertexCopy) -> u32 {
         let indices = self.chosen_indices();
-        if self.bound_indices.get() != indices.id {
+        if copy.bound_indices.get() != indices.id {
             // SAFETY: the vertex array is bound: the element binding is its own.
             unsafe {
                 self.context
                     .bind_buffer(gl::ELEMENT_ARRAY_BUFFER, Some(indices.id));
             }
-            self.bound_indices.set(indices.id);
+            copy.bound_indices.set(indices.id);
         }
         indices.len as u32
     }
@@ -242,16 +275,19 @@ impl SkinnedGeometry {
                 program.set("normalMatrix", Value::Mat3(self.normal_matrix));
             }
         }
-        state.bind_vertex_array(self.vertex_array);
-        let count = self.select_indices();
+        let copy = self.current();
+        state.bind_vertex_array(copy.vertex_array);
+        let count = self.select_indices(copy);
         state.draw(program, count);
     }
 }
 
 impl Drop for SkinnedGeometry {
     fn drop(&mut self) {
-        // SAFETY: the vertex array is this geometry's own.
-        unsafe { self.context.delete_vertex_array(self.vertex_array) }
+        for copy in &self.copies {
+            // SAFETY: the vertex arrays are this geometry's own.
+            unsafe { self.context.delete_vertex_array(copy.vertex_array) }
+        }
     }
 }
 
@@ -283,8 +319,9 @@ impl Geometry for SkinnedGeometry {
             // SAFETY: three-d's program is in use; the vertex array is unbound after, so
             // three-d's clean-up (disabling its attributes) leaves it as it is.
             unsafe {
-                self.context.bind_vertex_array(Some(self.vertex_array));
-                let count = self.select_indices() as i32;
+                let copy = self.current();
+                self.context.bind_vertex_array(Some(copy.vertex_array));
+                let count = self.select_indices(copy) as i32;
                 self.context
                     .draw_elements(gl::TRIANGLES, count, gl::UNSIGNED_INT, 0);
                 self.context.bind_vertex_array(None);

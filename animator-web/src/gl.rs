@@ -528,7 +528,7 @@ pub struct FrameGate {
 }
 
 impl FrameGate {
-    const IN_FLIGHT: usize = 2;
+    pub const IN_FLIGHT: usize = 2;
     /// How long a fence may stay unsignalled before it is dropped (a lost context never
     /// signals it).
     const PATIENCE_MS: f64 = 1000.0;

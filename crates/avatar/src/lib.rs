@@ -41,7 +41,7 @@ pub use face::{Applied, Face, Param, Timeline};
 pub use load::external_uris;
 pub use mapping::{Rig, Role, find_bone};
 pub use model::{Avatar, Format};
-pub use morph::Morpher;
+pub use morph::{CopyRing, Morpher};
 pub use skeleton::{Pose, head_bounds, joint_matrices, world_matrices};
 
 /// Why an avatar could not be loaded.

@@ -91,3 +91,41 @@ impl Span {
             .map_or(0..0, |(lo, hi)| lo as usize..hi as usize + 1)
     }
 }
+
+/// Which of several GPU copies of a morphed primitive's vertices a frame writes, and which
+/// vertices that copy must take again: all that changed since it was last written. Copies are
+/// written in turn so that a frame never writes into one a queued frame still reads.
+#[derive(Debug, Clone)]
+pub struct CopyRing {
+    current: usize,
+    /// By copy: the vertices changed since it was last written.
+    stale: Vec<Option<Range<usize>>>,
+}
+
+impl CopyRing {
+    /// `copies` copies, all holding the rest vertices (at least one).
+    pub fn new(copies: usize) -> CopyRing {
+        CopyRing {
+            current: 0,
+            stale: vec![None; copies.max(1)],
+        }
+    }
+
+    /// The copy to draw from.
+    pub fn current(&self) -> usize {
+        self.current
+    }
+
+    /// The vertices in `changed` moved ([`Morpher::update`]'s range): moves to the next copy and
+    /// returns the vertices to write into it.
+    pub fn advance(&mut self, changed: Range<usize>) -> Range<usize> {
+        for stale in &mut self.stale {
+            *stale = Some(match stale.take() {
+                Some(s) => s.start.min(changed.start)..s.end.max(changed.end),
+                None => changed.clone(),
+            });
+        }
+        self.current = (self.current + 1) % self.stale.len();
+        self.stale[self.current].take().unwrap_or(0..0)
+    }
+}

@@ -9,7 +9,7 @@ use std::path::Path;
 
 use glam::{Mat4, Quat, Vec3};
 use kamen_avatar::{
-    Avatar, Face, Format, LoadError, Morpher, Pose, Rig, Role, external_uris, find_bone,
+    Avatar, CopyRing, Face, Format, LoadError, Morpher, Pose, Rig, Role, external_uris, find_bone,
     joint_matrices, world_matrices,
 };
 
@@ -284,6 +284,60 @@ fn valid_plain_avatars_load_with_65_mapped_morphs() {
             .count();
         assert!(changed >= moved / 2, "{changed}");
     }
+}
+
+/// Three copies of the VALID head's vertices written in turn, each with only what its ring says
+/// is stale, hold the blended vertices whenever drawn from: the mouth opening and closing while
+/// the eyes blink, then the brows alone (another span of vertices), then a frame with nothing new.
+#[test]
+fn copies_written_in_turn_hold_the_blended_vertices() {
+    let avatar = load_file(&kamen_testdata::avatar_path(
+        "valid_white_m_1_casual.plain.glb",
+    ))
+    .unwrap();
+    let head = avatar
+        .meshes
+        .iter()
+        .find(|m| m.name == "H_DDS_HighRes")
+        .unwrap();
+    let prim = &head.primitives[0];
+    let target = |n: &str| head.target_names.iter().position(|t| t == n).unwrap();
+    let (open, blink, brow) = (
+        target("h_expressions.MouthOpen_h"),
+        target("h_expressions.LeyeClose_h"),
+        target("h_expressions.LbrowUp_h"),
+    );
+    let mut morpher = Morpher::new(prim);
+    let mut ring = CopyRing::new(3);
+    let mut copies = vec![prim.positions.to_vec(); 3];
+    let mut written = Vec::new();
+    for frame in 0..12 {
+        let mut weights = vec![0.0; prim.targets.len()];
+        if frame < 8 {
+            weights[open] = (frame as f32 * 0.7).sin().abs();
+            weights[blink] = (frame % 2) as f32;
+        } else if frame < 11 {
+            weights[brow] = 0.3 * frame as f32 - 2.0;
+        }
+        if let Some(changed) = morpher.update(prim, &weights) {
+            let stale = ring.advance(changed.clone());
+            assert!(stale.start <= changed.start && stale.end >= changed.end);
+            let copy = &mut copies[ring.current()];
+            copy[stale.clone()].copy_from_slice(&morpher.positions[stale.clone()]);
+            written.push(stale.len());
+        }
+        assert_eq!(copies[ring.current()], morpher.positions, "frame {frame}");
+    }
+    // Each write is a part of the head, not all of it.
+    assert!(
+        written.iter().all(|&n| n > 0 && n < prim.positions.len()),
+        "{written:?}"
+    );
+    // A copy left behind for frames takes every change since: the first copy's second write.
+    let mut lagging = CopyRing::new(2);
+    assert_eq!(lagging.advance(10..20), 10..20);
+    assert_eq!(lagging.advance(30..40), 10..40);
+    assert_eq!(lagging.advance(0..5), 0..40);
 }
 
 /// The weight of the target named `name` (in whichever mesh has it).
