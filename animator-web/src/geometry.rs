@@ -1,6 +1,6 @@
-//! A primitive on the GPU: its vertices in one vertex array (skinned in the vertex shader by
-//! joint matrices in a float texture, over CPU-morphed positions and normals), its levels of
-//! detail, and its draw through kamen's programs or, for MToon, through three-d's.
+//! A primitive on the GPU: its vertices in one vertex array, three when morphed (skinned in the
+//! vertex shader by joint matrices in a float texture, over CPU-morphed positions and normals),
+//! its levels of detail, and its draw through kamen's programs or, for MToon, through three-d's.
 
 use std::cell::{Cell, RefCell};
 use std::ops::Range;
