@@ -181,7 +181,7 @@ impl SkinnedGeometry {
                     .map(|b| (b, l.error.clone()))
             })
             .collect::<Result<_, _>>()?;
-        // The full triangles back in the vertex array before any earlier level goes.
+        // The full triangles back in the vertex arrays before any earlier level goes.
         self.level.set(None);
         for copy in &self.copies {
             // SAFETY: the vertex array is this geometry's own; none is left bound.

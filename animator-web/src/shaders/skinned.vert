@@ -2,8 +2,8 @@
 // with joint matrices read from a float texture (3 texels per joint, jointsPerRow joints per
 // row), over CPU-morphed positions and normals.
 // Outputs what three-d's materials read (pos, nor, uvs, col; col is white, and surface.rs
-// builds it into their shaders as a constant). Attribute locations are fixed (gl.rs), so each of a
-// primitive's vertex arrays serves every program.
+// builds it into their shaders as a constant). Attribute locations are fixed (gl.rs), so each
+// of a primitive's vertex arrays serves every program.
 uniform mat4 viewProjection;
 
 layout(location = 0) in vec3 position;

@@ -119,11 +119,14 @@ impl CopyRing {
     /// The vertices in `changed` moved ([`Morpher::update`]'s range): moves to the next copy and
     /// returns the vertices to write into it.
     pub fn advance(&mut self, changed: Range<usize>) -> Range<usize> {
-        for stale in &mut self.stale {
-            *stale = Some(match stale.take() {
-                Some(s) => s.start.min(changed.start)..s.end.max(changed.end),
-                None => changed.clone(),
-            });
+        // An empty range moves nothing, and must not widen what the copies lack.
+        if !changed.is_empty() {
+            for stale in &mut self.stale {
+                *stale = Some(match stale.take() {
+                    Some(s) => s.start.min(changed.start)..s.end.max(changed.end),
+                    None => changed.clone(),
+                });
+            }
         }
         self.current = (self.current + 1) % self.stale.len();
         self.stale[self.current].take().unwrap_or(0..0)

@@ -338,6 +338,8 @@ fn copies_written_in_turn_hold_the_blended_vertices() {
     assert_eq!(lagging.advance(10..20), 10..20);
     assert_eq!(lagging.advance(30..40), 10..40);
     assert_eq!(lagging.advance(0..5), 0..40);
+    // Nothing moved: the next copy takes only what it lacked.
+    assert_eq!(lagging.advance(7..7), 0..5);
 }
 
 /// The weight of the target named `name` (in whichever mesh has it).
