@@ -73,7 +73,7 @@ impl Morpher {
 }
 
 /// The smallest range holding the vertices added.
-#[derive(Default)]
+#[derive(Debug, Clone, Default)]
 struct Span {
     bounds: Option<(u32, u32)>,
 }
@@ -84,6 +84,14 @@ impl Span {
             None => (v, v),
             Some((lo, hi)) => (lo.min(v), hi.max(v)),
         });
+    }
+
+    /// Adds the vertices in `range` (none when it is empty).
+    fn add_range(&mut self, range: &Range<usize>) {
+        if !range.is_empty() {
+            self.add(range.start as u32);
+            self.add((range.end - 1) as u32);
+        }
     }
 
     fn range(&self) -> Range<usize> {
@@ -99,7 +107,7 @@ impl Span {
 pub struct CopyRing {
     current: usize,
     /// By copy: the vertices changed since it was last written.
-    stale: Vec<Option<Range<usize>>>,
+    stale: Vec<Span>,
 }
 
 impl CopyRing {
@@ -107,7 +115,7 @@ impl CopyRing {
     pub fn new(copies: usize) -> CopyRing {
         CopyRing {
             current: 0,
-            stale: vec![None; copies.max(1)],
+            stale: vec![Span::default(); copies.max(1)],
         }
     }
 
@@ -119,16 +127,10 @@ impl CopyRing {
     /// The vertices in `changed` moved ([`Morpher::update`]'s range): moves to the next copy and
     /// returns the vertices to write into it.
     pub fn advance(&mut self, changed: Range<usize>) -> Range<usize> {
-        // An empty range moves nothing, and must not widen what the copies lack.
-        if !changed.is_empty() {
-            for stale in &mut self.stale {
-                *stale = Some(match stale.take() {
-                    Some(s) => s.start.min(changed.start)..s.end.max(changed.end),
-                    None => changed.clone(),
-                });
-            }
+        for stale in &mut self.stale {
+            stale.add_range(&changed);
         }
         self.current = (self.current + 1) % self.stale.len();
-        self.stale[self.current].take().unwrap_or(0..0)
+        std::mem::take(&mut self.stale[self.current]).range()
     }
 }

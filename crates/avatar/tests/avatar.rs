@@ -287,8 +287,9 @@ fn valid_plain_avatars_load_with_65_mapped_morphs() {
 }
 
 /// Three copies of the VALID head's vertices written in turn, each with only what its ring says
-/// is stale, hold the blended vertices whenever drawn from: the mouth opening and closing while
-/// the eyes blink, then the brows alone (another span of vertices), then a frame with nothing new.
+/// is stale, hold the blended vertices whenever drawn from: a first frame with nothing new, the
+/// mouth opening and closing while the eyes blink, the brows alone (another span of vertices),
+/// then everything back at rest.
 #[test]
 fn copies_written_in_turn_hold_the_blended_vertices() {
     let avatar = load_file(&kamen_testdata::avatar_path(
