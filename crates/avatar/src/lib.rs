@@ -31,6 +31,7 @@ pub mod morph;
 pub mod morph_names;
 pub mod mtoon;
 mod order;
+mod pod;
 pub mod skeleton;
 pub mod spring;
 pub mod vrm;

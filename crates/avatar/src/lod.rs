@@ -19,6 +19,7 @@ use crate::skeleton::Bounds;
 /// One coarser set of triangles over a primitive's vertices.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Level {
+    #[serde(with = "crate::pod")]
     pub indices: Vec<u32>,
     pub error: LevelError,
 }

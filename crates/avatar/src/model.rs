@@ -38,9 +38,12 @@ impl Node {
 /// One sparse morph target of a primitive: only the vertices it moves.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct MorphTarget {
+    #[serde(with = "crate::pod")]
     pub vertices: Vec<u32>,
+    #[serde(with = "crate::pod")]
     pub positions: Vec<Vec3>,
     /// Normal deltas for the same vertices (zero where the file has none).
+    #[serde(with = "crate::pod")]
     pub normals: Vec<Vec3>,
 }
 
@@ -48,12 +51,18 @@ pub struct MorphTarget {
 /// shared between primitives (files often give every primitive of a mesh the same vertices).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Primitive {
+    #[serde(with = "crate::pod")]
     pub positions: Arc<[Vec3]>,
+    #[serde(with = "crate::pod")]
     pub normals: Arc<[Vec3]>,
+    #[serde(with = "crate::pod::option")]
     pub uvs: Option<Arc<[[f32; 2]]>>,
     /// Joint indices (into the node's skin) and weights, four per vertex; empty if unskinned.
+    #[serde(with = "crate::pod")]
     pub joints: Arc<[[u16; 4]]>,
+    #[serde(with = "crate::pod")]
     pub weights: Arc<[[f32; 4]]>,
+    #[serde(with = "crate::pod")]
     pub indices: Arc<[u32]>,
     pub material: Option<usize>,
     pub targets: Vec<Arc<MorphTarget>>,

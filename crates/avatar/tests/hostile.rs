@@ -328,7 +328,20 @@ fn a_real_avatar_over_a_small_budget_says_what_did_not_fit() {
     let avatar = Avatar::load(&bytes, &HashMap::new()).unwrap();
     // What the page's loader worker sends reads back identically.
     let sent = avatar.to_bytes();
-    assert_eq!(Avatar::from_bytes(&sent).unwrap().to_bytes(), sent);
+    let back = Avatar::from_bytes(&sent).unwrap();
+    assert_eq!(back.to_bytes(), sent);
+    for (mesh, sent_mesh) in back.meshes.iter().zip(&avatar.meshes) {
+        for (p, q) in mesh.primitives.iter().zip(&sent_mesh.primitives) {
+            assert_eq!(p.positions, q.positions);
+            assert_eq!(p.normals, q.normals);
+            assert_eq!(p.uvs, q.uvs);
+            assert_eq!(
+                (&p.joints, &p.weights, &p.indices),
+                (&q.joints, &q.weights, &q.indices)
+            );
+            assert_eq!(p.targets, q.targets);
+        }
+    }
     assert!(Avatar::from_bytes(&sent[..sent.len() / 2]).is_err());
 }
 
