@@ -19,7 +19,7 @@ use crate::hook::{self, requests};
 use crate::layout::{self, Rect, Shot, Subject};
 use crate::net::Connection;
 use crate::params::{self, AvatarSpec, Background, Feed, PageParams};
-use crate::slots::{Catalog, Loaded, Slot, Source};
+use crate::slots::{Catalog, Loaded, Slot, Source, start_load};
 use crate::stats::Stats;
 
 pub struct App {
@@ -138,9 +138,33 @@ fn create_context(
     Ok((context, renderer, antialias))
 }
 
+/// The page's lights: an ambient one, then two directional ones, which three-d numbers after it.
+pub(crate) struct PageLights {
+    ambient: AmbientLight,
+    front: DirectionalLight,
+    back: DirectionalLight,
+}
+
+impl PageLights {
+    /// In the order the materials' shaders are built for.
+    pub(crate) fn all(&self) -> [&dyn Light; 3] {
+        [&self.ambient, &self.front, &self.back]
+    }
+}
+
 impl App {
     pub fn new(canvas: HtmlCanvasElement) -> Result<App, String> {
         let mut params = page_params();
+        // The avatars' loader workers get their requests before the WebGL context is made:
+        // making it (a throwaway context asking the renderer, then the page's, enabling its
+        // extensions one round trip each) takes ~55 ms of the page's thread, which the
+        // workers spend fetching and decoding.
+        let first_loads = params
+            .avatars
+            .iter()
+            .cloned()
+            .map(|spec| start_load(Source::Url(spec), params.load_budget_bytes))
+            .collect();
         let (context, renderer, antialias) = create_context(&canvas, params.antialias)?;
         // A page served over https may not open ws:// (mixed content): say so instead of retrying.
         let secure = dom::window()
@@ -212,14 +236,7 @@ impl App {
             last_frame_ms: dom::now_ms(),
             relayout: true,
         };
-        let sources = app
-            .params
-            .avatars
-            .iter()
-            .cloned()
-            .map(Source::Url)
-            .collect();
-        app.show(sources);
+        app.show_started(first_loads);
         app.fetch_catalog();
         Ok(app)
     }
@@ -423,25 +440,35 @@ impl App {
         (eye, shot.target)
     }
 
+    /// The lights as the panel sets them.
+    pub(crate) fn lights(&self) -> PageLights {
+        PageLights {
+            ambient: AmbientLight::new(&self.context, 0.35, Srgba::WHITE),
+            front: DirectionalLight::new(
+                &self.context,
+                self.front_light,
+                Srgba::WHITE,
+                vec3(-0.4, -0.4, -1.0),
+            ),
+            back: DirectionalLight::new(
+                &self.context,
+                self.back_light,
+                Srgba::new(220, 230, 255, 255),
+                vec3(0.4, -0.3, 1.0),
+            ),
+        }
+    }
+
     /// Clears the canvas, draws each avatar in its cell, then the panel; returns the triangles
     /// drawn.
     fn render(&self) -> crate::stats::Triangles {
         let (w, h) = (self.canvas.width(), self.canvas.height());
-        let ambient = AmbientLight::new(&self.context, 0.35, Srgba::WHITE);
-        let front = DirectionalLight::new(
-            &self.context,
-            self.front_light,
-            Srgba::WHITE,
-            vec3(-0.4, -0.4, -1.0),
+        let page_lights = self.lights();
+        let lights = page_lights.all();
+        let scene_lights = crate::mtoon::SceneLights::of(
+            &page_lights.ambient,
+            &[&page_lights.front, &page_lights.back],
         );
-        let back = DirectionalLight::new(
-            &self.context,
-            self.back_light,
-            Srgba::new(220, 230, 255, 255),
-            vec3(0.4, -0.3, 1.0),
-        );
-        let lights: [&dyn Light; 3] = [&ambient, &front, &back];
-        let scene_lights = crate::mtoon::SceneLights::of(&ambient, &[&front, &back]);
         if crate::snapshot::enabled() {
             crate::snapshot::record(self.snapshot(&scene_lights).to_string());
         }

@@ -37,28 +37,36 @@ pub fn js_error(e: JsValue) -> String {
         .unwrap_or_else(|| format!("{e:?}"))
 }
 
-/// The text at `url`, `None` on 404 (an optional file).
-pub async fn fetch_optional_text(url: &str) -> Result<Option<String>, String> {
-    let response = JsFuture::from(window().fetch_with_str(url))
-        .await
-        .map_err(|e| format!("{url}: {}", js_error(e)))?;
-    let response: web_sys::Response = response.dyn_into().map_err(js_error)?;
-    if response.status() == 404 {
-        return Ok(None);
+/// The text at `url`, `None` on 404 (an optional file). The request is sent when this is
+/// called, not when the answer is first awaited, so it travels beside other work.
+pub fn fetch_optional_text(
+    url: &str,
+) -> impl Future<Output = Result<Option<String>, String>> + 'static {
+    let request = JsFuture::from(window().fetch_with_str(url));
+    let url = url.to_string();
+    async move {
+        let response = request
+            .await
+            .map_err(|e| format!("{url}: {}", js_error(e)))?;
+        let response: web_sys::Response = response.dyn_into().map_err(js_error)?;
+        if response.status() == 404 {
+            return Ok(None);
+        }
+        if !response.ok() {
+            return Err(format!("{url}: HTTP {}", response.status()));
+        }
+        let text = JsFuture::from(response.text().map_err(js_error)?)
+            .await
+            .map_err(|e| format!("{url}: {}", js_error(e)))?;
+        Ok(text.as_string())
     }
-    if !response.ok() {
-        return Err(format!("{url}: HTTP {}", response.status()));
-    }
-    let text = JsFuture::from(response.text().map_err(js_error)?)
-        .await
-        .map_err(|e| format!("{url}: {}", js_error(e)))?;
-    Ok(text.as_string())
 }
 
-pub async fn fetch_text(url: &str) -> Result<String, String> {
-    fetch_optional_text(url)
-        .await?
-        .ok_or_else(|| format!("{url}: HTTP 404"))
+/// The text at `url` (sent when called, as [`fetch_optional_text`]).
+pub fn fetch_text(url: &str) -> impl Future<Output = Result<String, String>> + 'static {
+    let text = fetch_optional_text(url);
+    let url = url.to_string();
+    async move { text.await?.ok_or_else(|| format!("{url}: HTTP 404")) }
 }
 
 /// `relative` resolved against `base` (itself relative to the page).

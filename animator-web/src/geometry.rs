@@ -97,7 +97,7 @@ impl SkinnedGeometry {
             None => vec![[0.0, 0.0]; prim.positions.len()],
         };
         let skin = skin.filter(|_| !prim.joints.is_empty());
-        let influences = if skin.is_some() { prim.influences() } else { 0 };
+        let influences = Self::influences_of(prim, skin.is_some());
         let array = gl::ARRAY_BUFFER;
         let morphed = !prim.targets.is_empty();
         let mut attributes = vec![(
@@ -243,13 +243,25 @@ impl SkinnedGeometry {
         indices.len as u32
     }
 
-    /// The vertex shader's text (three-d's header is added by whoever links it).
-    pub fn vertex_shader_source(&self) -> String {
-        let skin = match self.influences {
+    /// The joint slots the vertex shader blends for `prim`, drawn by a node with a skin or
+    /// without (0: rigid).
+    pub fn influences_of(prim: &kamen_avatar::model::Primitive, skinned: bool) -> u8 {
+        if skinned { prim.influences() } else { 0 }
+    }
+
+    /// The text of the vertex shader blending `influences` joint slots (three-d's header is
+    /// added by whoever links it).
+    pub fn vertex_source(influences: u8) -> String {
+        let skin = match influences {
             0 => String::new(),
             n => format!("#define USE_SKIN\n#define SKIN_INFLUENCES {n}\n"),
         };
         format!("{skin}{}", include_str!("shaders/skinned.vert"))
+    }
+
+    /// The joint slots its vertex shader blends.
+    pub fn influences(&self) -> u8 {
+        self.influences
     }
 
     /// Which vertex shader variant it needs: the joint slots it blends (0 when rigid).
@@ -330,7 +342,7 @@ impl Geometry for SkinnedGeometry {
     }
 
     fn vertex_shader_source(&self) -> String {
-        SkinnedGeometry::vertex_shader_source(self)
+        SkinnedGeometry::vertex_source(self.influences)
     }
 
     fn id(&self) -> GeometryId {

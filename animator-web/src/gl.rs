@@ -60,70 +60,45 @@ pub struct GlProgram {
     label: String,
 }
 
+/// A program whose shaders were sent to be compiled and linked, not yet asked whether they
+/// were: the GPU process compiles while the page goes on (uploading the avatar), and the
+/// first question waits for it once instead of once per step.
+pub struct Linking {
+    context: Context,
+    id: gl::Program,
+    shaders: [gl::Shader; 2],
+}
+
 impl GlProgram {
-    /// Compiles and links `vertex` and `fragment` (without their `#version` header, which is
-    /// three-d's: WebGL2's GLSL ES 3.00 at high precision where the GPU has it).
-    pub fn new(
-        context: &Context,
-        vertex: &str,
-        fragment: &str,
-        label: &str,
-    ) -> Result<GlProgram, String> {
+    /// Sends `vertex` and `fragment` (without their `#version` header, which is three-d's:
+    /// WebGL2's GLSL ES 3.00 at high precision where the GPU has it) to be compiled and
+    /// linked; [`Linking::finish`] gives the program.
+    pub fn start(context: &Context, vertex: &str, fragment: &str) -> Result<Linking, String> {
         const HEADER: &str = "#version 300 es\n#ifdef GL_FRAGMENT_PRECISION_HIGH\n\
             precision highp float;\nprecision highp int;\nprecision highp sampler2DArray;\n\
             precision highp sampler3D;\n#else\nprecision mediump float;\nprecision mediump int;\n\
             precision mediump sampler2DArray;\nprecision mediump sampler3D;\n#endif\n";
-        // SAFETY: plain object creation and queries on the current WebGL2 context.
+        // SAFETY: plain object creation on the current WebGL2 context.
         unsafe {
             let compile = |kind: u32, source: &str| -> Result<gl::Shader, String> {
                 let shader = context.create_shader(kind)?;
                 context.shader_source(shader, &format!("{HEADER}{source}"));
                 context.compile_shader(shader);
-                if context.get_shader_compile_status(shader) {
-                    Ok(shader)
-                } else {
-                    let log = context.get_shader_info_log(shader);
-                    context.delete_shader(shader);
-                    Err(format!("the shader for {label} does not compile: {log}"))
-                }
+                Ok(shader)
             };
-            let vs = compile(gl::VERTEX_SHADER, vertex)?;
-            let fs = compile(gl::FRAGMENT_SHADER, fragment)?;
+            let shaders = [
+                compile(gl::VERTEX_SHADER, vertex)?,
+                compile(gl::FRAGMENT_SHADER, fragment)?,
+            ];
             let id = context.create_program()?;
-            context.attach_shader(id, vs);
-            context.attach_shader(id, fs);
+            for shader in shaders {
+                context.attach_shader(id, shader);
+            }
             context.link_program(id);
-            context.detach_shader(id, vs);
-            context.detach_shader(id, fs);
-            context.delete_shader(vs);
-            context.delete_shader(fs);
-            if !context.get_program_link_status(id) {
-                let log = context.get_program_info_log(id);
-                context.delete_program(id);
-                return Err(format!("the shaders for {label} do not link: {log}"));
-            }
-            let mut uniforms = HashMap::new();
-            for i in 0..context.get_active_uniforms(id) {
-                let Some(active) = context.get_active_uniform(id, i) else {
-                    continue;
-                };
-                if let Some(location) = context.get_uniform_location(id, &active.name) {
-                    uniforms.insert(
-                        active.name,
-                        Uniform {
-                            location,
-                            value: Cell::new(None),
-                        },
-                    );
-                }
-            }
-            Ok(GlProgram {
+            Ok(Linking {
                 context: context.clone(),
                 id,
-                uniforms,
-                samplers: RefCell::new(Vec::new()),
-                checked: Cell::new(false),
-                label: label.to_string(),
+                shaders,
             })
         }
     }
@@ -195,6 +170,70 @@ impl Drop for GlProgram {
     fn drop(&mut self) {
         // SAFETY: the program is this object's own.
         unsafe { self.context.delete_program(self.id) }
+    }
+}
+
+impl Linking {
+    /// The linked program with its uniforms, or why its shaders do not compile or link
+    /// (`label` says what it draws).
+    pub fn finish(self, label: &str) -> Result<GlProgram, String> {
+        let Linking {
+            context,
+            id,
+            shaders,
+        } = self;
+        // SAFETY: queries and deletions of this program's own objects.
+        unsafe {
+            let linked = context.get_program_link_status(id);
+            let problem = (!linked).then(|| {
+                let names = ["vertex shader", "fragment shader"];
+                match shaders
+                    .iter()
+                    .zip(names)
+                    .find(|(s, _)| !context.get_shader_compile_status(**s))
+                {
+                    Some((s, name)) => format!(
+                        "the {name} for {label} does not compile: {}",
+                        context.get_shader_info_log(*s)
+                    ),
+                    None => format!(
+                        "the shaders for {label} do not link: {}",
+                        context.get_program_info_log(id)
+                    ),
+                }
+            });
+            for shader in shaders {
+                context.detach_shader(id, shader);
+                context.delete_shader(shader);
+            }
+            if let Some(problem) = problem {
+                context.delete_program(id);
+                return Err(problem);
+            }
+            let mut uniforms = HashMap::new();
+            for i in 0..context.get_active_uniforms(id) {
+                let Some(active) = context.get_active_uniform(id, i) else {
+                    continue;
+                };
+                if let Some(location) = context.get_uniform_location(id, &active.name) {
+                    uniforms.insert(
+                        active.name,
+                        Uniform {
+                            location,
+                            value: Cell::new(None),
+                        },
+                    );
+                }
+            }
+            Ok(GlProgram {
+                context: context.clone(),
+                id,
+                uniforms,
+                samplers: RefCell::new(Vec::new()),
+                checked: Cell::new(false),
+                label: label.to_string(),
+            })
+        }
     }
 }
 
@@ -352,6 +391,21 @@ impl Drop for GlBuffer {
     }
 }
 
+/// three-d's sRGB → linear conversion of 8-bit colour (`TextureData::to_linear_srgb`) as two
+/// tables, colour and alpha, built by that same conversion: the same bytes, one lookup per
+/// channel, where the conversion runs `powf` three times a texel (kamen.glb's textures took
+/// ~40 ms of the page's thread that way in wasm's baseline tier, before its first frame).
+fn linear_srgb_tables() -> ([u8; 256], [u8; 256]) {
+    let mut color = [0; 256];
+    let mut alpha = [0; 256];
+    for v in 0..=255u8 {
+        let linear = three_d::Srgba::from(three_d::Srgba::new(v, v, v, v).to_linear_srgb());
+        color[v as usize] = linear.r;
+        alpha[v as usize] = linear.a;
+    }
+    (color, alpha)
+}
+
 /// A 2D texture owned by kamen's draws.
 pub struct GlTexture {
     context: Context,
@@ -370,19 +424,20 @@ impl GlTexture {
         } else {
             max_side.next_power_of_two().ilog2() as i32
         };
-        let row = width as usize * 4;
-        let mut texels = three_d::TextureData::RgbaU8(
-            rgba.chunks_exact(row)
-                .rev()
-                .flat_map(|r| r.chunks_exact(4))
-                .map(|c| [c[0], c[1], c[2], c[3]])
-                .collect(),
-        );
-        texels.to_linear_srgb();
-        let three_d::TextureData::RgbaU8(linear) = texels else {
-            unreachable!("to_linear_srgb keeps the format")
-        };
-        let flipped: &[u8] = bytemuck::cast_slice(&linear);
+        let (color, alpha) = linear_srgb_tables();
+        let flipped: Vec<u8> = rgba
+            .chunks_exact(width as usize * 4)
+            .rev()
+            .flat_map(|row| row.chunks_exact(4))
+            .flat_map(|c| {
+                [
+                    color[c[0] as usize],
+                    color[c[1] as usize],
+                    color[c[2] as usize],
+                    alpha[c[3] as usize],
+                ]
+            })
+            .collect();
         let texture = Self::new(context, levels, gl::RGBA8, width, height)?;
         // SAFETY: the texture was just made and is bound to TEXTURE_2D.
         unsafe {
@@ -396,7 +451,7 @@ impl GlTexture {
                 height as i32,
                 gl::RGBA,
                 gl::UNSIGNED_BYTE,
-                gl::PixelUnpackData::Slice(Some(flipped)),
+                gl::PixelUnpackData::Slice(Some(&flipped)),
             );
             let params = [
                 (gl::TEXTURE_MIN_FILTER, gl::LINEAR_MIPMAP_LINEAR),
@@ -480,6 +535,8 @@ impl Drop for GlTexture {
 pub struct DrawCache {
     pub state: GlState,
     programs: RefCell<HashMap<(u16, u16), Rc<GlProgram>>>,
+    /// Programs sent to be linked ([`DrawCache::prepare`]) and not drawn with yet.
+    linking: RefCell<HashMap<(u16, u16), (Linking, String)>>,
 }
 
 impl DrawCache {
@@ -487,10 +544,28 @@ impl DrawCache {
         DrawCache {
             state: GlState::new(context),
             programs: RefCell::default(),
+            linking: RefCell::default(),
         }
     }
 
-    /// The program for `key`, linked from `sources()` (vertex, fragment, what it draws) the
+    /// Sends the program for `key` to be linked from `sources()` (vertex, fragment, what it
+    /// draws) unless it is linked or being linked: what an avatar will draw with, asked for
+    /// before its vertices and textures are uploaded.
+    pub fn prepare(
+        &self,
+        key: (u16, u16),
+        sources: impl FnOnce() -> (String, String, String),
+    ) -> Result<(), String> {
+        if self.programs.borrow().contains_key(&key) || self.linking.borrow().contains_key(&key) {
+            return Ok(());
+        }
+        let (vertex, fragment, label) = sources();
+        let linking = GlProgram::start(&self.state.context, &vertex, &fragment)?;
+        self.linking.borrow_mut().insert(key, (linking, label));
+        Ok(())
+    }
+
+    /// The program for `key`, linked from `sources()` (as for [`DrawCache::prepare`]) the
     /// first time.
     pub fn program(
         &self,
@@ -500,13 +575,13 @@ impl DrawCache {
         if let Some(p) = self.programs.borrow().get(&key) {
             return Ok(p.clone());
         }
-        let (vertex, fragment, label) = sources();
-        let program = Rc::new(GlProgram::new(
-            &self.state.context,
-            &vertex,
-            &fragment,
-            &label,
-        )?);
+        self.prepare(key, sources)?;
+        let (linking, label) = self
+            .linking
+            .borrow_mut()
+            .remove(&key)
+            .expect("prepared just above");
+        let program = Rc::new(linking.finish(&label)?);
         self.programs.borrow_mut().insert(key, program.clone());
         Ok(program)
     }

@@ -69,6 +69,26 @@ impl Placed {
     }
 }
 
+/// The key of kamen's program drawing with `surface` a primitive whose vertex shader blends
+/// `influences` joint slots.
+fn program_key(influences: u8, surface: &Surface) -> (u16, u16) {
+    (influences.into(), surface.kind())
+}
+
+/// That program's sources: vertex, fragment and what it draws (for errors).
+fn program_sources(
+    influences: u8,
+    surface: &Surface,
+    material: usize,
+    lights: &[&dyn Light],
+) -> (String, String, String) {
+    (
+        SkinnedGeometry::vertex_source(influences),
+        surface.material().fragment_shader_source(lights),
+        format!("material {material} ({:#x})", surface.kind()),
+    )
+}
+
 /// Draws `draw` with kamen's program for its surface (made the first time it is needed).
 fn draw_plain(
     cache: &DrawCache,
@@ -79,13 +99,9 @@ fn draw_plain(
     scene: &SceneLights,
     view_projection: &[f32; 16],
 ) {
-    let key = (draw.geometry.variant(), surface.kind());
-    let program = cache.program(key, || {
-        (
-            draw.geometry.vertex_shader_source(),
-            surface.material().fragment_shader_source(lights),
-            format!("material {} ({:#x})", draw.material, surface.kind()),
-        )
+    let influences = draw.geometry.influences();
+    let program = cache.program(program_key(influences, surface), || {
+        program_sources(influences, surface, draw.material, lights)
     });
     // A shader that does not build is a bug (see `geometry::render_or_panic`).
     let program = program.unwrap_or_else(|e| panic!("{e}"));
@@ -129,8 +145,16 @@ pub struct GpuAvatar {
 
 impl GpuAvatar {
     /// Uploads `avatar`; `vrm` draws its VRM materials with MToon and swings its spring bones.
+    /// `cache` starts linking the programs it draws with (under the page's `lights`) first.
     /// Fails when a skin needs more joints than the GPU's textures hold.
-    pub fn new(context: &Context, avatar: Avatar, rig: Rig, vrm: bool) -> Result<Self, String> {
+    pub fn new(
+        context: &Context,
+        cache: &DrawCache,
+        lights: &[&dyn Light],
+        avatar: Avatar,
+        rig: Rig,
+        vrm: bool,
+    ) -> Result<Self, String> {
         // SAFETY: a plain query of the current WebGL2 context.
         let max_texture_size =
             unsafe { context.get_parameter_i32(context::MAX_TEXTURE_SIZE) }.max(1) as u32;
@@ -172,12 +196,23 @@ impl GpuAvatar {
                 None => None,
             };
             for (pi, prim) in avatar.meshes[mesh].primitives.iter().enumerate() {
+                let material = prim.material.unwrap_or(usize::MAX);
+                // Its program first: the GPU process compiles it while the vertices are
+                // uploaded, where compiles asked for at the first draw were waited for one by
+                // one (~75 ms of kamen.glb's first frame on software GL). MToon's are three-d's.
+                if mtoon.get(material).is_none_or(Option::is_none) {
+                    let surface = materials.get(material).unwrap_or(&fallback_material);
+                    let influences = SkinnedGeometry::influences_of(prim, skin.is_some());
+                    cache.prepare(program_key(influences, surface), || {
+                        program_sources(influences, surface, material, lights)
+                    })?;
+                }
                 draws.push(Draw {
                     node,
                     mesh,
                     primitive: pi,
                     geometry: SkinnedGeometry::new(context, prim, skin.clone())?,
-                    material: prim.material.unwrap_or(usize::MAX),
+                    material,
                     morpher: (!prim.targets.is_empty()).then(|| Morpher::new(prim)),
                     opaque: true,
                     bounds: Bounds::of(prim.positions.iter().copied()).unwrap_or(Bounds {

@@ -174,12 +174,19 @@ impl Drop for PendingLevels {
     }
 }
 
-/// Fetches (or reads) and decodes an avatar off the page's thread. `label` names it in errors.
-pub async fn load(
-    file: AvatarFile<'_>,
-    label: &str,
-    budget_bytes: u64,
-) -> Result<(Avatar, PendingLevels), String> {
+/// An avatar the loader worker is fetching (or reading) and decoding, off the page's thread.
+pub struct Loading {
+    worker: Worker,
+    label: String,
+    avatar: js_sys::Promise,
+    levels: js_sys::Promise,
+    handlers: Vec<Closure<dyn FnMut(JsValue)>>,
+}
+
+/// Starts loading an avatar: the worker has its request when this returns, so it fetches and
+/// decodes while the page goes on (at start, creating the WebGL context). `label` names it in
+/// errors.
+pub fn start(file: AvatarFile<'_>, label: &str, budget_bytes: u64) -> Result<Loading, String> {
     let (module, script) = worker_setup()?;
     let worker = match spare_worker() {
         Some(worker) => worker,
@@ -234,31 +241,46 @@ pub async fn load(
     });
     worker.set_onmessage(Some(on_message.as_ref().unchecked_ref()));
     worker.set_onerror(Some(on_error.as_ref().unchecked_ref()));
-    let handlers = vec![on_message, on_error];
     worker.post_message(&message).map_err(js_error)?;
-    let reply = wasm_bindgen_futures::JsFuture::from(avatar).await;
-    let decoded = reply.map_err(js_error).and_then(|reply| {
-        if let Some(error) = Reflect::get(&reply, &"error".into())
-            .ok()
-            .and_then(|e| e.as_string())
-        {
-            return Err(error);
-        }
-        let avatar = Reflect::get(&reply, &"avatar".into()).map_err(js_error)?;
-        Avatar::from_bytes(&Uint8Array::new(&avatar).to_vec()).map_err(|e| format!("{label}: {e}"))
-    });
-    match decoded {
-        Ok(avatar) => Ok((
-            avatar,
-            PendingLevels {
-                worker,
-                answer: levels,
-                _handlers: handlers,
-            },
-        )),
-        Err(e) => {
-            worker.terminate();
-            Err(e)
+    Ok(Loading {
+        worker,
+        label: label.to_string(),
+        avatar,
+        levels,
+        handlers: vec![on_message, on_error],
+    })
+}
+
+impl Loading {
+    /// The decoded avatar, with the worker kept for its levels of detail.
+    pub async fn finish(mut self) -> Result<(Avatar, PendingLevels), String> {
+        let reply = wasm_bindgen_futures::JsFuture::from(self.avatar.clone()).await;
+        let avatar = reply.map_err(js_error).and_then(|reply| {
+            if let Some(error) = Reflect::get(&reply, &"error".into())
+                .ok()
+                .and_then(|e| e.as_string())
+            {
+                return Err(error);
+            }
+            let avatar = Reflect::get(&reply, &"avatar".into()).map_err(js_error)?;
+            Avatar::from_bytes(&Uint8Array::new(&avatar).to_vec())
+                .map_err(|e| format!("{}: {e}", self.label))
+        })?;
+        let levels = PendingLevels {
+            worker: self.worker.clone(),
+            answer: self.levels.clone(),
+            _handlers: std::mem::take(&mut self.handlers),
+        };
+        Ok((avatar, levels))
+    }
+}
+
+impl Drop for Loading {
+    /// A load that failed or was dropped unfinished ends its worker, which would otherwise
+    /// answer into dropped handlers (a finished one handed them to its [`PendingLevels`]).
+    fn drop(&mut self) {
+        if !self.handlers.is_empty() {
+            self.worker.terminate();
         }
     }
 }

@@ -2,6 +2,7 @@
 //! the loader worker), replacing them and adding one beside the others.
 
 use std::cell::RefCell;
+use std::pin::Pin;
 
 use kamen_avatar::lod::AvatarLevels;
 use kamen_avatar::{Avatar, Config, Rig};
@@ -55,7 +56,7 @@ pub(crate) struct Loaded {
 /// What a load delivers: the avatar (or why not) with its loader worker, then, asked for, its
 /// levels of detail.
 pub(crate) enum Arrival {
-    Avatar(Box<Result<(Source, Avatar, Rig, PendingLevels), String>>),
+    Avatar(Box<LoadResult>),
     Levels(AvatarLevels),
 }
 
@@ -72,51 +73,70 @@ pub(crate) struct Slot {
     pub(crate) pending_levels: Option<PendingLevels>,
 }
 
-async fn load_avatar(
+/// What a load gives: what was loaded, the avatar, its mapping and its loader worker.
+type LoadResult = Result<(Source, Avatar, Rig, PendingLevels), String>;
+
+/// An avatar whose load has started: its worker has the request (and a config it needs is
+/// being fetched); `finish` gives the result.
+pub(crate) struct StartedLoad {
     source: Source,
-    budget_bytes: u64,
-) -> Result<(Source, Avatar, Rig, PendingLevels), String> {
+    finish: Pin<Box<dyn Future<Output = LoadResult>>>,
+}
+
+/// Starts loading `source` now, not when the returned load is first awaited, so that the
+/// worker fetches and decodes (and the config travels) while the page does other work.
+pub(crate) fn start_load(source: Source, budget_bytes: u64) -> StartedLoad {
     let label = source.label();
-    let ((avatar, levels), config_url, optional_config) = match &source {
-        Source::File(file, _) => {
-            let avatar = loader::load(AvatarFile::Dropped(file), &label, budget_bytes).await?;
-            (avatar, None, false)
-        }
+    let (loading, config) = match &source {
+        Source::File(file, _) => (
+            loader::start(AvatarFile::Dropped(file), &label, budget_bytes),
+            None,
+        ),
         Source::Url(spec) => {
             let is_default = spec.url == params::DEFAULT_AVATAR;
             let url = dom::resolve_url(&spec.url, ".");
-            let avatar = loader::load(AvatarFile::Url(&url), &label, budget_bytes).await?;
-            let (config, optional) = match spec.config.clone() {
-                Some(c) => (Some(c), false),
-                None if is_default => (Some(params::DEFAULT_CONFIG.to_string()), true),
-                None => (None, false),
+            let loading = loader::start(AvatarFile::Url(&url), &label, budget_bytes);
+            // A default avatar's config is optional (a 404 is no error), a named one's is not.
+            let config = match spec.config.clone() {
+                Some(c) => Some((dom::fetch_optional_text(&c), c, false)),
+                None if is_default => Some((
+                    dom::fetch_optional_text(params::DEFAULT_CONFIG),
+                    params::DEFAULT_CONFIG.to_string(),
+                    true,
+                )),
+                None => None,
             };
-            (avatar, config, optional)
+            (loading, config)
         }
     };
-    let config = match config_url {
-        Some(url) => {
-            let text = if optional_config {
-                dom::fetch_optional_text(&url).await?
-            } else {
-                Some(dom::fetch_text(&url).await?)
+    let finish = {
+        let source = source.clone();
+        async move {
+            let (avatar, levels) = loading?.finish().await?;
+            let config = match config {
+                Some((text, url, optional)) => {
+                    let text = match text.await? {
+                        Some(text) => Some(text),
+                        None if optional => None,
+                        None => return Err(format!("{url}: HTTP 404")),
+                    };
+                    text.map(|t| Config::parse(&t).map_err(|e| format!("{url}: {e}")))
+                        .transpose()?
+                }
+                None => None,
             };
-            text.map(|t| Config::parse(&t).map_err(|e| format!("{url}: {e}")))
-                .transpose()?
+            let rig = Rig::new(&avatar, config.as_ref()).map_err(|e| format!("{label}: {e}"))?;
+            Ok((source, avatar, rig, levels))
         }
-        None => None,
     };
-    let rig = Rig::new(&avatar, config.as_ref()).map_err(|e| format!("{label}: {e}"))?;
-    Ok((source, avatar, rig, levels))
+    StartedLoad {
+        source,
+        finish: Box::pin(finish),
+    }
 }
 
 /// Hands a load's avatar (or error) to the page.
-fn deliver(
-    loads: &RefCell<Vec<Loaded>>,
-    slot: usize,
-    generation: u32,
-    result: Result<(Source, Avatar, Rig, PendingLevels), String>,
-) {
+fn deliver(loads: &RefCell<Vec<Loaded>>, slot: usize, generation: u32, result: LoadResult) {
     loads.borrow_mut().push(Loaded {
         slot,
         generation,
@@ -149,18 +169,30 @@ impl App {
 
     /// Replaces the shown avatars and starts loading them.
     pub(crate) fn show(&mut self, sources: Vec<Source>) {
+        let budget = self.params.load_budget_bytes;
+        let loads = sources.into_iter().map(|s| start_load(s, budget)).collect();
+        self.show_started(loads);
+    }
+
+    /// Replaces the shown avatars with ones whose loads have started.
+    pub(crate) fn show_started(&mut self, loads: Vec<StartedLoad>) {
         self.generation += 1;
         self.slots.clear();
-        for source in sources {
-            self.add(source);
+        for load in loads {
+            self.add_started(load);
         }
     }
 
     /// Shows one more avatar beside the others (which stay as they are) and starts loading it.
     pub(crate) fn add(&mut self, source: Source) {
+        let load = start_load(source, self.params.load_budget_bytes);
+        self.add_started(load);
+    }
+
+    fn add_started(&mut self, load: StartedLoad) {
         let slot = self.slots.len();
         self.slots.push(Slot {
-            source: source.clone(),
+            source: load.source,
             avatar: None,
             error: None,
             loading: true,
@@ -169,15 +201,18 @@ impl App {
         self.sync_connections();
         let loads = self.loads.clone();
         let generation = self.generation;
-        let budget = self.params.load_budget_bytes;
         wasm_bindgen_futures::spawn_local(async move {
-            let result = load_avatar(source, budget).await;
+            let result = load.finish.await;
             deliver(&loads, slot, generation, result);
         });
     }
 
     pub(crate) fn take_loads(&mut self) {
         let loads: Vec<Loaded> = self.loads.borrow_mut().drain(..).collect();
+        if loads.is_empty() {
+            return;
+        }
+        let lights = self.lights();
         for load in loads {
             if load.generation != self.generation {
                 continue;
@@ -203,7 +238,15 @@ impl App {
                     source.set_feed(slot.source.feed().clone());
                     let label = source.label();
                     slot.source = source;
-                    match GpuAvatar::new(&self.context, avatar, rig, self.params.vrm_rendering) {
+                    let created = GpuAvatar::new(
+                        &self.context,
+                        &self.draw_cache,
+                        &lights.all(),
+                        avatar,
+                        rig,
+                        self.params.vrm_rendering,
+                    );
+                    match created {
                         Ok(mut gpu) => {
                             gpu.timeline.smoothing = self.params.smoothing;
                             slot.avatar = Some(gpu);
@@ -292,7 +335,7 @@ impl App {
                     feed,
                     config: first.config(),
                 };
-                load_avatar(Source::Url(spec), budget).await
+                start_load(Source::Url(spec), budget).finish.await
             }
             .await;
             deliver(&loads, 0, generation, result);
