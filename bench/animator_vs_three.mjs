@@ -41,7 +41,7 @@ const { values: opts } = parseArgs({
   },
 });
 const SECONDS = Number(opts.seconds);
-const FIRST_FRAME_RUNS = 5;
+const FIRST_FRAME_RUNS = 7;
 const ROUNDS = Number(opts.rounds);
 const VIEWPORT = { width: 1280, height: 720 };
 
@@ -183,6 +183,13 @@ async function matchCoverage(page, target) {
 
 /** Navigation to the first drawn frame of kamen.glb, kamen vs three.js, fresh pages alternated. */
 async function firstFrames(browser, relay, server) {
+  // A browser's first WebGL page pays its start-up (the GPU process's SwiftShader and caches):
+  // a blank page takes it, not whichever page is measured first (kamen, 1052 against 485 ms
+  // for its next run, on --sections first alone).
+  const warm = await browser.newPage({ viewport: VIEWPORT });
+  await warm.setContent('<canvas></canvas>');
+  await warm.evaluate(() => document.querySelector('canvas').getContext('webgl2').clear(0x4000));
+  await warm.close();
   const runs = { kamen: [], three: [] };
   for (let i = 0; i < FIRST_FRAME_RUNS; i += 1) {
     for (const who of i % 2 ? ['three', 'kamen'] : ['kamen', 'three']) {
