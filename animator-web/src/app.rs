@@ -481,7 +481,13 @@ impl App {
         let _ = screen.write::<RendererError>(|| {
             for (a, shot) in avatars.zip(&self.shots) {
                 let camera = self.camera(shot);
-                triangles += a.render(&self.draw_cache, &camera, &lights, &scene_lights);
+                triangles += a.render(
+                    &self.draw_cache,
+                    &camera,
+                    &lights,
+                    &scene_lights,
+                    self.params.vertex_lighting,
+                );
             }
             Ok(())
         });

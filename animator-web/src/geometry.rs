@@ -58,6 +58,8 @@ pub struct SkinnedGeometry {
     /// for this frame's draw.
     levels: Vec<(GlBuffer, LevelError)>,
     level: Cell<Option<usize>>,
+    /// The full triangles' mean edge (`kamen_avatar::lod::mean_edge`).
+    mean_edge: f32,
     pub skin: Option<Rc<RefCell<SkinTexture>>>,
     /// Joint slots the vertex shader blends (`Primitive::influences`; 0 when rigid).
     influences: u8,
@@ -65,6 +67,15 @@ pub struct SkinnedGeometry {
     /// matrix for its normals.
     model: [f32; 16],
     normal_matrix: [f32; 9],
+}
+
+/// Where a surface's light is worked out: three-d's shaders per pixel, or kamen's per vertex
+/// (skinned.vert's `VERTEX_LIGHTING`), from both sides for a double-sided surface.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub enum Lighting {
+    Pixel,
+    Vertex,
+    VertexTwoSided,
 }
 
 /// How many copies of a morphed primitive's positions and normals there are: one more than the
@@ -158,6 +169,7 @@ impl SkinnedGeometry {
             indices,
             levels: Vec::new(),
             level: Cell::new(None),
+            mean_edge: kamen_avatar::lod::mean_edge(&prim.positions, &prim.indices),
             skin,
             influences,
             model: GMat4::IDENTITY.to_cols_array(),
@@ -203,6 +215,7 @@ impl SkinnedGeometry {
         Triangles {
             drawn: self.chosen_indices().len / 3,
             full: self.indices.len / 3,
+            lit_per_vertex: 0,
         }
     }
 
@@ -228,6 +241,13 @@ impl SkinnedGeometry {
         }
     }
 
+    /// How long its full triangles' edges are drawn, on average, at `whole` pixels per model
+    /// unit (the full triangles', not the chosen level's: whatever the level, the same
+    /// primitive is lit the same way).
+    pub fn edge_pixels(&self, whole: f32) -> f32 {
+        self.mean_edge * whole
+    }
+
     /// Puts this frame's level in `copy`'s vertex array, which is bound; returns its index
     /// count.
     fn select_indices(&self, copy: &VertexCopy) -> u32 {
@@ -249,14 +269,19 @@ impl SkinnedGeometry {
         if skinned { prim.influences() } else { 0 }
     }
 
-    /// The text of the vertex shader blending `influences` joint slots (three-d's header is
-    /// added by whoever links it).
-    pub fn vertex_source(influences: u8) -> String {
+    /// The text of the vertex shader blending `influences` joint slots, lighting each vertex
+    /// as `lighting` says (three-d's header is added by whoever links it).
+    pub fn vertex_source(influences: u8, lighting: Lighting) -> String {
         let skin = match influences {
             0 => String::new(),
             n => format!("#define USE_SKIN\n#define SKIN_INFLUENCES {n}\n"),
         };
-        format!("{skin}{}", include_str!("shaders/skinned.vert"))
+        let lighting = match lighting {
+            Lighting::Pixel => "",
+            Lighting::Vertex => "#define VERTEX_LIGHTING\n",
+            Lighting::VertexTwoSided => "#define VERTEX_LIGHTING\n#define TWO_SIDED\n",
+        };
+        format!("{skin}{lighting}{}", include_str!("shaders/skinned.vert"))
     }
 
     /// The joint slots its vertex shader blends.
@@ -342,7 +367,7 @@ impl Geometry for SkinnedGeometry {
     }
 
     fn vertex_shader_source(&self) -> String {
-        SkinnedGeometry::vertex_source(self.influences)
+        SkinnedGeometry::vertex_source(self.influences, Lighting::Pixel)
     }
 
     fn id(&self) -> GeometryId {

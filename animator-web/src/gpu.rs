@@ -10,7 +10,7 @@ use kamen_avatar::spring::SpringState;
 use kamen_avatar::{Avatar, Morpher, Pose, Rig, Timeline, world_matrices};
 use three_d::*;
 
-use crate::geometry::{SkinTexture, SkinnedGeometry};
+use crate::geometry::{Lighting, SkinTexture, SkinnedGeometry};
 use crate::gl::DrawCache;
 use crate::joints::JointTexture;
 use crate::mtoon::{MToonSurface, MToonTextures, Outlined, SceneLights};
@@ -69,39 +69,67 @@ impl Placed {
     }
 }
 
+/// Below this mean edge on screen (pixels), a surface that can be is lit per vertex
+/// (skinned.vert's `VERTEX_LIGHTING`): its triangles' corners are so near that the light
+/// between them is what they interpolate, and a software GL (SwiftShader) runs the fragment
+/// shader for every 2×2 block of pixels each triangle touches.
+const VERTEX_LIGHTING_BELOW: f32 = 12.0;
+
 /// The key of kamen's program drawing with `surface` a primitive whose vertex shader blends
-/// `influences` joint slots.
-fn program_key(influences: u8, surface: &Surface) -> (u16, u16) {
-    (influences.into(), surface.kind())
+/// `influences` joint slots, lit as `lighting` says.
+fn program_key(influences: u8, lighting: Lighting, surface: &Surface) -> (u16, u16) {
+    (
+        u16::from(influences) | (lighting as u16) << 8,
+        surface.kind(),
+    )
 }
 
 /// That program's sources: vertex, fragment and what it draws (for errors).
 fn program_sources(
     influences: u8,
+    lighting: Lighting,
     surface: &Surface,
     material: usize,
     lights: &[&dyn Light],
 ) -> (String, String, String) {
+    let fragment = match lighting {
+        Lighting::Pixel => surface.material().fragment_shader_source(lights),
+        _ => surface.vertex_lit_fragment_source(),
+    };
     (
-        SkinnedGeometry::vertex_source(influences),
-        surface.material().fragment_shader_source(lights),
+        SkinnedGeometry::vertex_source(influences, lighting),
+        fragment,
         format!("material {material} ({:#x})", surface.kind()),
     )
 }
 
-/// Draws `draw` with kamen's program for its surface (made the first time it is needed).
+/// How `surface` is lit on a primitive whose edges come to `edge_pixels` on screen.
+fn lighting(surface: &Surface, edge_pixels: f32) -> Lighting {
+    if !surface.lights_per_vertex() || edge_pixels >= VERTEX_LIGHTING_BELOW {
+        Lighting::Pixel
+    } else if surface.two_sided() {
+        Lighting::VertexTwoSided
+    } else {
+        Lighting::Vertex
+    }
+}
+
+/// Draws `draw` with kamen's program for its surface (made the first time it is needed), lit
+/// as `lighting` says.
+#[allow(clippy::too_many_arguments)]
 fn draw_plain(
     cache: &DrawCache,
     draw: &Draw,
     surface: &Surface,
+    lighting: Lighting,
     camera: &Camera,
     lights: &[&dyn Light],
     scene: &SceneLights,
     view_projection: &[f32; 16],
 ) {
     let influences = draw.geometry.influences();
-    let program = cache.program(program_key(influences, surface), || {
-        program_sources(influences, surface, draw.material, lights)
+    let program = cache.program(program_key(influences, lighting, surface), || {
+        program_sources(influences, lighting, surface, draw.material, lights)
     });
     // A shader that does not build is a bug (see `geometry::render_or_panic`).
     let program = program.unwrap_or_else(|e| panic!("{e}"));
@@ -203,8 +231,8 @@ impl GpuAvatar {
                 if mtoon.get(material).is_none_or(Option::is_none) {
                     let surface = materials.get(material).unwrap_or(&fallback_material);
                     let influences = SkinnedGeometry::influences_of(prim, skin.is_some());
-                    cache.prepare(program_key(influences, surface), || {
-                        program_sources(influences, surface, material, lights)
+                    cache.prepare(program_key(influences, Lighting::Pixel, surface), || {
+                        program_sources(influences, Lighting::Pixel, surface, material, lights)
                     })?;
                 }
                 draws.push(Draw {
@@ -353,13 +381,15 @@ impl GpuAvatar {
     }
 
     /// Draws the avatar through `camera`; returns the triangles drawn (each draw once).
-    /// `lights` are the page's, the ambient one first, and `scene` the same as MToon takes them.
+    /// `lights` are the page's, the ambient one first, and `scene` the same as MToon takes them;
+    /// without `vertex_lighting`, every surface is lit per pixel however small.
     pub fn render(
         &self,
         cache: &DrawCache,
         camera: &Camera,
         lights: &[&dyn Light],
         scene: &SceneLights,
+        vertex_lighting: bool,
     ) -> Triangles {
         // In the order sorted at creation, but the opaque draws nearest first, as three.js
         // orders them: a GPU rejects the hidden fragments of later draws by depth before
@@ -373,9 +403,10 @@ impl GpuAvatar {
         let mut triangles = Triangles::default();
         for i in self.draw_order(camera, &placed) {
             let draw = &self.draws[i];
-            triangles += draw
-                .geometry
-                .choose_level(placed[i].pixels_per_unit(camera));
+            let pixels_per_unit = placed[i].pixels_per_unit(camera);
+            let whole = pixels_per_unit.0;
+            let chosen = draw.geometry.choose_level(pixels_per_unit);
+            triangles += chosen;
             match self.mtoon_of(draw.material) {
                 Some(surface) => {
                     for pass in surface.surface_passes(&self.mtoon_textures, scene) {
@@ -397,10 +428,19 @@ impl GpuAvatar {
                         .materials
                         .get(draw.material)
                         .unwrap_or(&self.fallback_material);
+                    let lighting = if vertex_lighting {
+                        lighting(surface, draw.geometry.edge_pixels(whole))
+                    } else {
+                        Lighting::Pixel
+                    };
+                    if lighting != Lighting::Pixel {
+                        triangles.lit_per_vertex += chosen.drawn;
+                    }
                     draw_plain(
                         cache,
                         draw,
                         surface,
+                        lighting,
                         camera,
                         lights,
                         scene,

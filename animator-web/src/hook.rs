@@ -118,13 +118,15 @@ fn state(app: &App) -> JsValue {
         .filter(|a| a.has_levels)
         .count();
     set(&hook, "levels", (with_levels as f64).into());
-    // Triangles drawn in the last frame and at full detail: the levels of detail at work.
+    // Triangles drawn in the last frame and at full detail: the levels of detail at work; and
+    // of those drawn, the ones lit per vertex.
     let t = s.triangles;
     set(
         &hook,
         "triangles",
         js_sys::Array::of2(&(t.drawn as f64).into(), &(t.full as f64).into()).into(),
     );
+    set(&hook, "lit_per_vertex", (t.lit_per_vertex as f64).into());
     set(
         &hook,
         "errors",

@@ -178,6 +178,9 @@ pub struct PageParams {
     pub vrm_rendering: bool,
     /// `?lod=0` draws every triangle (no levels of detail): for comparisons.
     pub levels_of_detail: bool,
+    /// `?vertexlight=0` lights every surface per pixel, however small it is drawn: for
+    /// comparisons.
+    pub vertex_lighting: bool,
     /// Problems with the parameters, shown on the page.
     pub errors: Vec<String>,
 }
@@ -330,6 +333,7 @@ pub fn parse(pairs: &[(String, String)]) -> PageParams {
         load_budget_bytes,
         vrm_rendering: flag("vrm").unwrap_or(true),
         levels_of_detail: flag("lod").unwrap_or(true),
+        vertex_lighting: flag("vertexlight").unwrap_or(true),
         errors,
     }
 }
@@ -370,6 +374,8 @@ mod tests {
         assert!(p(&[("vrm", "1")]).vrm_rendering);
         assert!(p(&[]).levels_of_detail);
         assert!(!p(&[("lod", "0")]).levels_of_detail);
+        assert!(p(&[]).vertex_lighting);
+        assert!(!p(&[("vertexlight", "0")]).vertex_lighting);
     }
 
     #[test]

@@ -32,12 +32,15 @@ pub struct StageTimes {
 pub struct Triangles {
     pub drawn: usize,
     pub full: usize,
+    /// Of those drawn, the ones lit per vertex (see `gpu::Lighting`).
+    pub lit_per_vertex: usize,
 }
 
 impl std::ops::AddAssign for Triangles {
     fn add_assign(&mut self, other: Triangles) {
         self.drawn += other.drawn;
         self.full += other.full;
+        self.lit_per_vertex += other.lit_per_vertex;
     }
 }
 

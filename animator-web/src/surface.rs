@@ -144,6 +144,40 @@ impl Surface {
         self.material.id().0
     }
 
+    /// Whether it can be lit per vertex (skinned.vert's `VERTEX_LIGHTING`): a physical
+    /// non-metal surface.
+    pub fn lights_per_vertex(&self) -> bool {
+        matches!(self.shading, Shading::Physical { metallic, .. } if metallic == 0.0)
+    }
+
+    /// The fragment shader that draws it lit per vertex (shaders/vertex_lit.frag).
+    pub fn vertex_lit_fragment_source(&self) -> String {
+        let texture = if self.texture.is_some() {
+            "#define USE_ALBEDO_TEXTURE\n"
+        } else {
+            ""
+        };
+        let cut = if self.cutoff.is_some() {
+            "#define ALPHACUT\n"
+        } else {
+            ""
+        };
+        let sides = if self.two_sided() {
+            "#define TWO_SIDED\n"
+        } else {
+            ""
+        };
+        format!(
+            "{texture}{cut}{sides}{SRGB_CURVE}\n{}",
+            include_str!("shaders/vertex_lit.frag")
+        )
+    }
+
+    /// Whether its back faces are drawn (glTF's `doubleSided`).
+    pub fn two_sided(&self) -> bool {
+        self.material.render_states().cull == Cull::None
+    }
+
     /// Gives `program` (in use) what three-d's material and lights would: the camera's
     /// mappings and position, the lights (`lights.directional[k]` is the page's light k + 1:
     /// three-d numbers them after the ambient one), the colours and the texture.
@@ -224,6 +258,8 @@ const LIGHTING_MODEL_ID: u32 = 5;
 
 /// The tone mapping of every camera of the page (three-d's default), built into the shaders.
 pub const TONE_MAPPING: ToneMapping = ToneMapping::Aces;
+// shaders/vertex_lit.frag has ACES's curve written out.
+const _: () = assert!(TONE_MAPPING as u32 == ToneMapping::Aces as u32);
 
 /// three-d 0.19's material shaders choose the lighting model, the tone mapping and the colour
 /// mapping with `if`s on uniforms. A GPU skips the branches not taken; SwiftShader, the software

@@ -88,6 +88,25 @@ test('1, 2, 4 and 8 avatars: every head whole, in its own cell', async () => {
           } finally {
             await allPage.close();
           }
+          // Drawn this small, most surfaces are lit per vertex, and look as lit per pixel
+          // (`?vertexlight=0`) but for a few pixels of highlights.
+          const perVertex = (await hook(page)).lit_per_vertex;
+          assert.ok(perVertex > 0.5 * drawn, `${perVertex} of ${drawn} triangles lit per vertex`);
+          const perPixelPage = await openAnimator(browser, relay,
+            `avatar=${list}&gui=0&${BG}&channel=layout${n}&vertexlight=0`,
+            { viewport: { width: 1280, height: 720 }, timeout: 180000 });
+          try {
+            await waitHook(perPixelPage, () => window.kamen.levels === 8, null, 120000);
+            await settle(perPixelPage, 3);
+            const k = await hook(perPixelPage);
+            assert.deepEqual([k.triangles[0], k.lit_per_vertex], [drawn, 0]);
+            const differing = differingPixels(withLevels, await canvasPixels(perPixelPage));
+            const share = differing / (withLevels.width * withLevels.height);
+            console.log(`# 8 avatars: ${perVertex} of ${drawn} triangles lit per vertex; ${differing} pixels (${(100 * share).toFixed(3)} %) differ from all lit per pixel`);
+            assert.ok(share < 0.001, `lighting per vertex changes ${differing} pixels`);
+          } finally {
+            await perPixelPage.close();
+          }
         }
       } finally {
         await page.close();

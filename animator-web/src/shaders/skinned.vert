@@ -50,6 +50,65 @@ out vec2 uvs;
 out vec4 col;
 flat out int instance_id;
 
+#ifdef VERTEX_LIGHTING
+// Lit per vertex, for a primitive drawn so small that a pixel's light differs little from its
+// triangle's corners' (gpu.rs): three-d 0.19's physical lighting, Cook-Torrance with GGX,
+// Smith-Schlick and Schlick's Fresnel, under the page's lights (ambient, then two directional),
+// for a non-metal (kamen's materials are), split into what the surface colour multiplies and
+// what it does not, for the normal and, with TWO_SIDED, its opposite (the back faces of
+// double-sided surfaces); vertex_lit.frag takes in the colour. Same uniforms as three-d's.
+#define PI 3.1415926
+uniform vec3 cameraPosition;
+uniform float roughness;
+uniform vec3 ambientColor;
+uniform vec3 color1;
+uniform vec3 direction1;
+uniform vec3 color2;
+uniform vec3 direction2;
+out vec3 frontDiffuse;
+out vec3 frontSpecular;
+#ifdef TWO_SIDED
+out vec3 backDiffuse;
+out vec3 backSpecular;
+#endif
+
+float pow5(float x) { float x2 = x * x; return x2 * x2 * x; }
+
+// One directional light towards L (three-d's calculate_light with F0 = 0.04).
+void addLight(vec3 light, vec3 L, vec3 V, vec3 N, inout vec3 diffuse, inout vec3 specular) {
+    float NdL = max(0.001, dot(N, L));
+    float NdV = max(0.001, dot(N, V));
+    vec3 H = normalize(L + V);
+    float NdH = max(0.001, dot(N, H));
+    float HdV = max(0.001, dot(H, V));
+    vec3 F0 = vec3(0.04);
+    vec3 F = F0 + (max(vec3(1.0 - roughness), F0) - F0) * pow5(clamp(1.0 - HdV, 0.0, 1.0));
+    float alpha = roughness * roughness;
+    float alpha2 = alpha * alpha;
+    float d = (NdH * alpha2 - NdH) * NdH + 1.0;
+    float D = alpha2 / (PI * d * d);
+    float k = 0.125 * (alpha + 1.0) * (alpha + 1.0);
+    float G = NdV * NdL / ((NdV * (1.0 - k) + k) * (NdL * (1.0 - k) + k));
+    diffuse += (1.0 - F) / PI * light * NdL;
+    specular += F * G * D / (4.0 * NdV * NdL) * light * NdL;
+}
+
+void lightVertex(vec3 position, vec3 normal) {
+    vec3 V = normalize(cameraPosition - position);
+    vec3 N = normalize(normal);
+    frontDiffuse = ambientColor;
+    frontSpecular = vec3(0.0);
+    addLight(color1, -direction1, V, N, frontDiffuse, frontSpecular);
+    addLight(color2, -direction2, V, N, frontDiffuse, frontSpecular);
+#ifdef TWO_SIDED
+    backDiffuse = ambientColor;
+    backSpecular = vec3(0.0);
+    addLight(color1, -direction1, V, -N, backDiffuse, backSpecular);
+    addLight(color2, -direction2, V, -N, backDiffuse, backSpecular);
+#endif
+}
+#endif
+
 void main() {
 #ifdef USE_SKIN
     // Joints place skinned vertices in the world (glTF ignores the mesh node's transform);
@@ -89,4 +148,7 @@ void main() {
     uvs = uv_coordinates;
     col = vec4(1.0);
     instance_id = 0;
+#ifdef VERTEX_LIGHTING
+    lightVertex(pos, nor);
+#endif
 }

@@ -24,6 +24,25 @@ pub struct Level {
     pub error: LevelError,
 }
 
+/// The mean length of the triangles' edges, in the mesh's units: times the pixels per unit, how
+/// big they are drawn (the animator lights a primitive per vertex where they come to a pixel
+/// or two). Indices past `positions` count as the origin.
+pub fn mean_edge(positions: &[Vec3], indices: &[u32]) -> f32 {
+    let triangles = indices.chunks_exact(3);
+    let edges = 3 * triangles.len();
+    if edges == 0 {
+        return 0.0;
+    }
+    let at = |i: u32| positions.get(i as usize).copied().unwrap_or(Vec3::ZERO);
+    let total: f32 = triangles
+        .map(|t| {
+            let [a, b, c] = [at(t[0]), at(t[1]), at(t[2])];
+            a.distance(b) + b.distance(c) + c.distance(a)
+        })
+        .sum();
+    total / edges as f32
+}
+
 /// How far a level strays from the full triangles, in the model's units: the farthest any
 /// vertex of the full triangles lies from the level's surface (measured: meshoptimizer's own
 /// estimate falls up to 8.5× short of it on the shared avatars).

@@ -323,3 +323,18 @@ fn posed_bounds_hold_every_skinned_vertex() {
     let turned = unit.transformed(glam::Mat4::from_rotation_z(std::f32::consts::FRAC_PI_4));
     assert!((turned.size().x - 2f32.sqrt()).abs() < 1e-5);
 }
+
+#[test]
+fn mean_edge_of_triangles() {
+    let positions = [Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(0.0, 0.0, 2.0)];
+    // Edges 1, √2, 1 and 1, √5, 2.
+    let two = lod::mean_edge(&positions, &[0, 1, 2, 0, 1, 3]);
+    let expected = (1.0 + 2f32.sqrt() + 1.0 + 1.0 + 5f32.sqrt() + 2.0) / 6.0;
+    assert!((two - expected).abs() < 1e-6, "{two} against {expected}");
+    // A trailing partial triangle is no triangle; none at all measure 0.
+    assert_eq!(
+        lod::mean_edge(&positions, &[0, 1, 2, 3]),
+        lod::mean_edge(&positions, &[0, 1, 2])
+    );
+    assert_eq!(lod::mean_edge(&positions, &[]), 0.0);
+}
