@@ -25,7 +25,7 @@ use crate::stats::Stats;
 pub struct App {
     pub(crate) context: Context,
     /// kamen's own programs and the GL state its draws set.
-    pub(crate) draw_cache: crate::gl::DrawCache,
+    pub(crate) draw_cache: crate::program::DrawCache,
     pub(crate) frame_gate: crate::gl::FrameGate,
     pub(crate) canvas: HtmlCanvasElement,
     pub(crate) renderer: String,
@@ -213,7 +213,7 @@ impl App {
             panel_open: !dom::is_narrow_or_touch(),
             channel_edit: params.channel.clone(),
             page_errors: params.errors.clone(),
-            draw_cache: crate::gl::DrawCache::new(&context),
+            draw_cache: crate::program::DrawCache::new(&context),
             frame_gate: crate::gl::FrameGate::new(&context),
             context,
             canvas,

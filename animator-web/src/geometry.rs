@@ -12,8 +12,9 @@ use kamen_avatar::{CopyRing, Morpher};
 use three_d::context::{self as gl, HasContext};
 use three_d::*;
 
-use crate::gl::{FrameGate, GlBuffer, GlProgram, GlState, GlTexture, JOINT_UNIT, Value};
+use crate::gl::{FrameGate, GlBuffer, GlState, GlTexture, JOINT_UNIT};
 use crate::joints::{JointTexture, TEXELS_PER_JOINT};
+use crate::program::{GlProgram, Value};
 use crate::stats::Triangles;
 
 /// Joint matrices of one skin, on the GPU once per frame, shared by every primitive it deforms.

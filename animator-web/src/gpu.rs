@@ -11,9 +11,9 @@ use kamen_avatar::{Avatar, Morpher, Pose, Rig, Timeline, world_matrices};
 use three_d::*;
 
 use crate::geometry::{Lighting, SkinTexture, SkinnedGeometry};
-use crate::gl::DrawCache;
 use crate::joints::JointTexture;
 use crate::mtoon::{MToonSurface, MToonTextures, Outlined, SceneLights};
+use crate::program::DrawCache;
 use crate::stats::Triangles;
 use crate::surface::Surface;
 

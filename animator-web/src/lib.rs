@@ -30,6 +30,8 @@ mod net;
 #[cfg(target_arch = "wasm32")]
 mod panel;
 #[cfg(target_arch = "wasm32")]
+mod program;
+#[cfg(target_arch = "wasm32")]
 mod slots;
 #[cfg(target_arch = "wasm32")]
 mod snapshot;

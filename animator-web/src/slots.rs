@@ -76,6 +76,9 @@ pub(crate) struct Slot {
 /// What a load gives: what was loaded, the avatar, its mapping and its loader worker.
 type LoadResult = Result<(Source, Avatar, Rig, PendingLevels), String>;
 
+/// A config's text on its way (`None`: an optional one that is not there).
+type ConfigText = Pin<Box<dyn Future<Output = Result<Option<String>, String>>>>;
+
 /// An avatar whose load has started: its worker has the request (and a config it needs is
 /// being fetched); `finish` gives the result.
 pub(crate) struct StartedLoad {
@@ -97,12 +100,14 @@ pub(crate) fn start_load(source: Source, budget_bytes: u64) -> StartedLoad {
             let url = dom::resolve_url(&spec.url, ".");
             let loading = loader::start(AvatarFile::Url(&url), &label, budget_bytes);
             // A default avatar's config is optional (a 404 is no error), a named one's is not.
-            let config = match spec.config.clone() {
-                Some(c) => Some((dom::fetch_optional_text(&c), c, false)),
+            let config: Option<(ConfigText, String)> = match spec.config.clone() {
+                Some(c) => {
+                    let text = dom::fetch_text(&c);
+                    Some((Box::pin(async move { text.await.map(Some) }), c))
+                }
                 None if is_default => Some((
-                    dom::fetch_optional_text(params::DEFAULT_CONFIG),
+                    Box::pin(dom::fetch_optional_text(params::DEFAULT_CONFIG)),
                     params::DEFAULT_CONFIG.to_string(),
-                    true,
                 )),
                 None => None,
             };
@@ -114,15 +119,10 @@ pub(crate) fn start_load(source: Source, budget_bytes: u64) -> StartedLoad {
         async move {
             let (avatar, levels) = loading?.finish().await?;
             let config = match config {
-                Some((text, url, optional)) => {
-                    let text = match text.await? {
-                        Some(text) => Some(text),
-                        None if optional => None,
-                        None => return Err(format!("{url}: HTTP 404")),
-                    };
-                    text.map(|t| Config::parse(&t).map_err(|e| format!("{url}: {e}")))
-                        .transpose()?
-                }
+                Some((text, url)) => text
+                    .await?
+                    .map(|t| Config::parse(&t).map_err(|e| format!("{url}: {e}")))
+                    .transpose()?,
                 None => None,
             };
             let rig = Rig::new(&avatar, config.as_ref()).map_err(|e| format!("{label}: {e}"))?;

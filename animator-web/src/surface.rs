@@ -7,8 +7,9 @@
 use kamen_avatar::model::{AlphaMode, Image, Material as AvatarMaterial};
 use three_d::*;
 
-use crate::gl::{GlProgram, GlState, GlTexture, Value};
+use crate::gl::{GlState, GlTexture};
 use crate::mtoon::SceneLights;
+use crate::program::{GlProgram, Value};
 
 /// A material and whether it is drawn after the opaque ones (blended).
 pub struct Surface {
