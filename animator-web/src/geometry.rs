@@ -290,11 +290,6 @@ impl SkinnedGeometry {
         self.influences
     }
 
-    /// Which vertex shader variant it needs: the joint slots it blends (0 when rigid).
-    pub fn variant(&self) -> u16 {
-        self.influences.into()
-    }
-
     /// Draws with one of kamen's programs, `program` already in use.
     pub fn draw(&self, state: &GlState, program: &GlProgram, view_projection: &[f32; 16]) {
         program.set("viewProjection", Value::Mat4(*view_projection));
@@ -373,7 +368,7 @@ impl Geometry for SkinnedGeometry {
 
     fn id(&self) -> GeometryId {
         // In the range three-d leaves to applications.
-        GeometryId(0x4b00 | self.variant())
+        GeometryId(0x4b00 | u16::from(self.influences))
     }
 
     renders_through_three_d!();

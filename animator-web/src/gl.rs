@@ -63,6 +63,11 @@ impl GlState {
         self.viewport.set(None);
     }
 
+    /// The context it tracks.
+    pub fn context(&self) -> &Context {
+        &self.context
+    }
+
     pub fn use_program(&self, program: &GlProgram) {
         let context = &self.context;
         if self.program.get() != Some(program.id()) {
@@ -186,9 +191,12 @@ impl Drop for GlBuffer {
 }
 
 /// three-d's sRGB → linear conversion of 8-bit colour (`TextureData::to_linear_srgb`) as two
-/// tables, colour and alpha, built by that same conversion: the same bytes, one lookup per
+/// tables, colour and alpha, built once by that same conversion: the same bytes, one lookup per
 /// channel, where the conversion runs `powf` three times a texel (kamen.glb's textures took
 /// ~40 ms of the page's thread that way in wasm's baseline tier, before its first frame).
+static LINEAR_SRGB: std::sync::LazyLock<([u8; 256], [u8; 256])> =
+    std::sync::LazyLock::new(linear_srgb_tables);
+
 fn linear_srgb_tables() -> ([u8; 256], [u8; 256]) {
     let mut color = [0; 256];
     let mut alpha = [0; 256];
@@ -218,7 +226,7 @@ impl GlTexture {
         } else {
             max_side.next_power_of_two().ilog2() as i32
         };
-        let (color, alpha) = linear_srgb_tables();
+        let (color, alpha) = &*LINEAR_SRGB;
         let flipped: Vec<u8> = rgba
             .chunks_exact(width as usize * 4)
             .rev()

@@ -227,7 +227,6 @@ impl Linking {
 /// kamen's programs by what they are built from (vertex shader variant, three-d material id),
 /// and the state: one for the page, shared by its avatars.
 pub struct DrawCache {
-    context: Context,
     pub state: GlState,
     programs: RefCell<HashMap<(u16, u16), Rc<GlProgram>>>,
     /// Programs sent to be linked ([`DrawCache::prepare`]) and not drawn with yet.
@@ -237,7 +236,6 @@ pub struct DrawCache {
 impl DrawCache {
     pub fn new(context: &Context) -> DrawCache {
         DrawCache {
-            context: context.clone(),
             state: GlState::new(context),
             programs: RefCell::default(),
             linking: RefCell::default(),
@@ -256,7 +254,7 @@ impl DrawCache {
             return Ok(());
         }
         let (vertex, fragment, label) = sources();
-        let linking = GlProgram::start(&self.context, &vertex, &fragment)?;
+        let linking = GlProgram::start(self.state.context(), &vertex, &fragment)?;
         self.linking.borrow_mut().insert(key, (linking, label));
         Ok(())
     }
